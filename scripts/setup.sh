@@ -1,0 +1,11 @@
+#!/usr/bin/env bash
+# Creates .venv and installs cofine with its test tools. Fast and offline-safe on a CPU machine:
+# torch==2.13.0 (CPU wheel) is installed first, so the bounded `torch` requirement is already met
+# and pip never downloads a CUDA build. Set COFINE_TORCH to install another torch (e.g. on a GPU box).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PY=${PYTHON:-python3}
+[ -x .venv/bin/python ] || "$PY" -m venv .venv
+.venv/bin/python -m pip install -q --upgrade pip >/dev/null
+.venv/bin/python -c "import torch" 2>/dev/null || .venv/bin/python -m pip install -q "${COFINE_TORCH:-torch==2.13.0}"
+.venv/bin/python -m pip install -q -e '.[dev]'

@@ -1,0 +1,46 @@
+"""`cofine` command line: one sub-command module per stage, registered here."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from cofine import __version__
+from cofine.errors import CofineError
+
+# sub-command modules; each defines register(subparsers) and sets args.func
+_COMMANDS = ["data", "score", "calibrate", "evaluate", "plan", "train", "experiment"]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="cofine", description="Conformal LLM planners and CoFineLLM fine-tuning.")
+    parser.add_argument("--version", action="version", version=f"cofine {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True)
+    for name in _COMMANDS:
+        try:
+            mod = importlib.import_module(f"cofine.cli.{name}")
+        except ModuleNotFoundError as e:
+            if e.name == f"cofine.cli.{name}":
+                continue  # stage not built yet
+            raise
+        mod.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        rc = args.func(args)
+    except CofineError as e:
+        print(f"cofine: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("cofine: interrupted", file=sys.stderr)
+        return 130
+    return int(rc or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
