@@ -1,0 +1,72 @@
+"""Config system: defaults <- YAML <- dotted overrides; unknown keys and wrong types are errors."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import pytest
+
+from cofine.config import apply_overrides, load_config, to_dict
+from cofine.errors import CofineError
+
+
+@dataclass
+class Optim:
+    lr: float = 5e-5
+    batch_size: int = 4
+    betas: list[float] = field(default_factory=lambda: [0.9, 0.999])
+
+
+@dataclass
+class Cfg:
+    name: str = "x"
+    adapter: str | None = None
+    optim: Optim = field(default_factory=Optim)
+    flag: bool = False
+
+
+def test_defaults_yaml_and_overrides(tmp_path):
+    p = tmp_path / "c.yaml"
+    p.write_text("name: y\noptim:\n  lr: 1.0e-4\n")
+    cfg = load_config(Cfg, p, ["optim.batch_size=8", "flag=true", "adapter=runs/a"])
+    assert cfg.name == "y"
+    assert cfg.optim.lr == pytest.approx(1e-4)
+    assert cfg.optim.batch_size == 8
+    assert cfg.optim.betas == [0.9, 0.999]
+    assert cfg.flag is True and cfg.adapter == "runs/a"
+    assert to_dict(cfg)["optim"]["batch_size"] == 8
+
+
+def test_int_is_accepted_for_float_but_not_the_reverse():
+    assert load_config(Cfg, None, ["optim.lr=1"]).optim.lr == 1.0
+    with pytest.raises(CofineError, match="optim.batch_size.*integer"):
+        load_config(Cfg, None, ["optim.batch_size=2.5"])
+
+
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ("optim.lrr=1", "unknown config key 'optim.lrr'.*valid keys: batch_size, betas, lr"),
+        ("nope=1", "unknown config key 'nope'"),
+        ("flag=maybe", "'flag' must be true or false"),
+        ("optim=3", "section 'optim.' must be a mapping|'optim' is not a section"),
+        ("noequals", "not of the form key=value"),
+    ],
+)
+def test_bad_overrides_name_the_key(override, message):
+    with pytest.raises(CofineError, match=message):
+        load_config(Cfg, None, [override])
+
+
+def test_missing_and_malformed_files(tmp_path):
+    with pytest.raises(CofineError, match="does not exist"):
+        load_config(Cfg, tmp_path / "missing.yaml")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("name: [unclosed\n")
+    with pytest.raises(CofineError, match="not valid YAML"):
+        load_config(Cfg, bad)
+
+
+def test_apply_overrides_builds_nested_sections():
+    d = apply_overrides({}, ["a.b.c=3", "a.d=hello"])
+    assert d == {"a": {"b": {"c": 3}, "d": "hello"}}
