@@ -1,0 +1,159 @@
+"""The scores file written by ``cofine score`` and read by calibrate/evaluate/train (docs/contracts.md).
+
+JSON Lines: a header line ``{"kind": "cofine-scores", "schema": 1, "model", "adapter", "prompt_style",
+"dataset", "dataset_sha256", "n_scenarios", ...}`` then one ``{"id", "family", "actions", "probs"}`` line
+per scenario, where ``probs[t]`` = g(· | ℓ(t)) over the six options (paper §2). Pure Python/numpy.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cofine.actions import NUM_ACTIONS
+from cofine.errors import CofineError
+from cofine.io import atomic_open, sha256_file
+
+KIND = "cofine-scores"
+SCHEMA = 1
+HEADER_KEYS = ("model", "adapter", "prompt_style", "dataset", "dataset_sha256", "n_scenarios")
+RECORD_KEYS = ("id", "family", "actions", "probs")
+SUM_TOL = 1e-3  # rows of g(.|l) must sum to 1 within this (probabilities are stored as floats)
+
+_FIX = "re-run `cofine score` to regenerate it"
+
+
+def _as_list(x: Any) -> Any:
+    return x.tolist() if isinstance(x, np.ndarray) else x
+
+
+def write_scores(path: str | Path, header: dict, records: list[dict], overwrite: bool = False) -> None:
+    """Write a scores file atomically: header (kind/schema/n_scenarios filled in) then one line per record."""
+    head = {
+        "kind": KIND,
+        "schema": SCHEMA,
+        **{k: v for k, v in header.items() if k not in ("kind", "schema")},
+    }
+    head["n_scenarios"] = len(records)
+    for k in HEADER_KEYS:
+        head.setdefault(k, None)
+    with atomic_open(path, "w", overwrite=overwrite) as f:
+        f.write(json.dumps(head, separators=(",", ":")) + "\n")
+        for rec in records:
+            line = {k: _as_list(rec[k]) for k in RECORD_KEYS}
+            line.update({k: _as_list(v) for k, v in rec.items() if k not in RECORD_KEYS})
+            f.write(json.dumps(line, separators=(",", ":")) + "\n")
+
+
+def _check_record(rec: Any, where: str) -> dict:
+    """Validate one scenario line; ``where`` is ``file:line`` for the error message."""
+    if not isinstance(rec, dict):
+        raise CofineError(f"{where} is not a JSON object; the scores file is malformed, {_FIX}")
+    missing = [k for k in RECORD_KEYS if k not in rec]
+    if missing:
+        raise CofineError(f"{where} lacks {', '.join(missing)}; the scores file is malformed, {_FIX}")
+    actions, probs = rec["actions"], rec["probs"]
+    if not isinstance(actions, list) or not all(
+        isinstance(a, int) and not isinstance(a, bool) for a in actions
+    ):
+        raise CofineError(f"{where}: 'actions' must be a list of integers 0..{NUM_ACTIONS - 1}; {_FIX}")
+    if any(a < 0 or a >= NUM_ACTIONS for a in actions):
+        raise CofineError(f"{where}: 'actions' has a value outside 0..{NUM_ACTIONS - 1}; {_FIX}")
+    try:
+        arr = np.asarray(probs, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise CofineError(f"{where}: 'probs' is not a numeric (H, {NUM_ACTIONS}) table; {_FIX}") from None
+    if arr.ndim != 2 or arr.shape[1] != NUM_ACTIONS or arr.shape[0] == 0:
+        raise CofineError(
+            f"{where}: 'probs' has shape {arr.shape}, expected (H, {NUM_ACTIONS}) with H >= 1; {_FIX}"
+        )
+    if len(actions) != arr.shape[0]:
+        raise CofineError(
+            f"{where}: {len(actions)} actions but {arr.shape[0]} probability rows; they must match, {_FIX}"
+        )
+    if not np.all(np.isfinite(arr)) or np.any(arr < 0) or np.any(np.abs(arr.sum(axis=1) - 1.0) > SUM_TOL):
+        raise CofineError(f"{where}: 'probs' rows must be non-negative and sum to 1; {_FIX}")
+    return rec
+
+
+def read_scores(path: str | Path) -> tuple[dict, list[dict]]:
+    """Read and validate a scores file; returns (header, records). CofineError names file:line and the fix."""
+    path = Path(path)
+    if not path.is_file():
+        raise CofineError(
+            f"scores file {path} does not exist; create it with `cofine score DATASET --out {path}`"
+        )
+    header: dict | None = None
+    records: list[dict] = []
+    with path.open(encoding="utf-8") as f:
+        for lineno, line in enumerate(f, 1):
+            if not line.strip():
+                continue
+            where = f"{path}:{lineno}"
+            try:
+                obj = json.loads(line)
+            except json.JSONDecodeError as e:
+                raise CofineError(
+                    f"{where} is not valid JSON ({e.msg}); the file is truncated or malformed, {_FIX}"
+                ) from None
+            if header is None:
+                if not isinstance(obj, dict) or obj.get("kind") != KIND:
+                    raise CofineError(
+                        f"{where}: not a cofine scores file (header kind must be '{KIND}'); {_FIX}"
+                    )
+                if obj.get("schema") != SCHEMA:
+                    raise CofineError(f"{where}: scores schema {obj.get('schema')!r} is not {SCHEMA}; {_FIX}")
+                header = obj
+                continue
+            records.append(_check_record(obj, where))
+    if header is None:
+        raise CofineError(f"scores file {path} is empty; {_FIX}")
+    n = header.get("n_scenarios")
+    if n is not None and n != len(records):
+        raise CofineError(
+            f"{path}: header says {n} scenarios but the file has {len(records)}; it is truncated, {_FIX}"
+        )
+    return header, records
+
+
+def check_against_dataset(
+    header: dict,
+    records: Sequence[dict],
+    dataset_records: Sequence[dict],
+    scores_path: str | Path | None = None,
+    dataset_path: str | Path | None = None,
+) -> None:
+    """Fail unless the scores cover exactly the dataset's scenarios (same ids, horizons and expert actions).
+
+    If ``dataset_path`` is given and the header records ``dataset_sha256``, the file hash must match too.
+    """
+    sp = scores_path if scores_path is not None else "<scores>"
+    dp = dataset_path if dataset_path is not None else header.get("dataset", "<dataset>")
+    fail = f"scores file {sp} does not match dataset {dp}"
+    if len(records) != len(dataset_records):
+        raise CofineError(f"{fail} ({len(records)} vs {len(dataset_records)} scenarios); re-run cofine score")
+    for rec, drec in zip(records, dataset_records, strict=True):
+        if rec["id"] != drec.get("id"):
+            raise CofineError(f"{fail} (scenario {rec['id']!r} vs {drec.get('id')!r}); re-run cofine score")
+        if list(rec["actions"]) != list(drec.get("actions", [])):
+            raise CofineError(f"{fail} (expert actions of {rec['id']!r} differ); re-run cofine score")
+    want = header.get("dataset_sha256")
+    if (
+        dataset_path is not None
+        and want
+        and Path(dataset_path).is_file()
+        and sha256_file(dataset_path) != want
+    ):
+        raise CofineError(f"{fail} (dataset sha256 changed since scoring); re-run cofine score")
+
+
+def as_arrays(records: Sequence[dict]) -> tuple[list[np.ndarray], list[np.ndarray], list[str]]:
+    """Records -> (probs_list [(H_i, 6)], actions_list [(H_i,)], families [D])."""
+    probs_list = [np.asarray(r["probs"], dtype=np.float64) for r in records]  # each (H_i, 6)
+    actions_list = [np.asarray(r["actions"], dtype=np.int64) for r in records]  # each (H_i,)
+    families = [str(r.get("family", "")) for r in records]
+    return probs_list, actions_list, families
