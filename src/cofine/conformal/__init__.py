@@ -1,1 +1,48 @@
+"""Conformal calibration (Algorithm 1, eq. 2), prediction sets (eq. 1) and the §4.1 metrics.
 
+Pure numpy: this package never imports torch or transformers.
+"""
+
+from cofine.conformal.calibration import (
+    Calibration,
+    FullSetsWarning,
+    calibrate,
+    calibrate_scores,
+    check_alpha,
+    conformal_quantile,
+    conformal_rank,
+    nonconformity,
+    prediction_sets,
+    true_action_scores,
+)
+from cofine.conformal.calibration_file import (
+    calibration_record,
+    identity_mismatch,
+    read_calibration,
+    write_calibration,
+)
+from cofine.conformal.metrics import METRIC_KEYS, evaluate_sets, sweep_alphas
+from cofine.conformal.table import EXTRA_COLUMNS, PAPER_COLUMNS, format_table
+
+__all__ = [
+    "Calibration",
+    "EXTRA_COLUMNS",
+    "FullSetsWarning",
+    "METRIC_KEYS",
+    "PAPER_COLUMNS",
+    "calibrate",
+    "calibrate_scores",
+    "calibration_record",
+    "check_alpha",
+    "conformal_quantile",
+    "conformal_rank",
+    "evaluate_sets",
+    "format_table",
+    "identity_mismatch",
+    "nonconformity",
+    "prediction_sets",
+    "read_calibration",
+    "sweep_alphas",
+    "true_action_scores",
+    "write_calibration",
+]

@@ -1,0 +1,160 @@
+"""Split conformal calibration (paper §3.1, Algorithm 1, eq. 2) and prediction sets (eq. 1). Pure numpy."""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from cofine.actions import NUM_ACTIONS
+from cofine.errors import CofineError
+
+# (D+1)(1-α) within this of an integer counts as that integer: 10*(1-0.7) = 3.0000000000000004 must give k=3
+_CEIL_TOL = 1e-9
+
+
+class FullSetsWarning(UserWarning):
+    """k = ⌈(D+1)(1−α)⌉ > D: the calibration set is too small for 1−α, so δ = 0 and every set is all of A."""
+
+
+def check_alpha(alpha: float) -> float:
+    """α must lie strictly inside (0, 1) (paper §2: 1−α ∈ (0, 1))."""
+    try:
+        a = float(alpha)
+    except (TypeError, ValueError):
+        raise CofineError(f"alpha {alpha!r} is not a number; pass e.g. --alpha 0.05") from None
+    if not (0.0 < a < 1.0) or math.isnan(a):
+        raise CofineError(
+            f"alpha {alpha} is outside (0, 1); pass e.g. --alpha 0.05 for 1-alpha = 0.95 coverage"
+        )
+    return a
+
+
+def _check_lists(probs_list: Sequence[np.ndarray], actions_list: Sequence[np.ndarray]) -> None:
+    if len(probs_list) != len(actions_list):
+        raise CofineError(
+            f"{len(probs_list)} score tables but {len(actions_list)} action sequences; they must match"
+        )
+    for i, (p, a) in enumerate(zip(probs_list, actions_list, strict=True)):
+        if p.ndim != 2 or p.shape[1] != NUM_ACTIONS or p.shape[0] != len(a) or len(a) == 0:
+            raise CofineError(
+                f"scenario {i}: scores of shape {p.shape} do not fit {len(a)} actions; "
+                f"expected (H, {NUM_ACTIONS}) with H = len(actions) >= 1"
+            )
+
+
+def true_action_scores(probs_list: Sequence[np.ndarray], actions_list: Sequence[np.ndarray]) -> np.ndarray:
+    """min_t g(τᵢ(t) | ℓᵢ(t)) for every scenario i — the conformity score inside eq. 2. Returns (D,)."""
+    _check_lists(probs_list, actions_list)
+    if not probs_list:
+        return np.zeros(0)
+    probs = np.concatenate([np.asarray(p, dtype=np.float64) for p in probs_list])  # (N, 6)
+    acts = np.concatenate([np.asarray(a, dtype=np.int64) for a in actions_list])  # (N,)
+    lengths = np.array([len(a) for a in actions_list])  # (D,)
+    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])  # (D,)
+    g_true = probs[np.arange(len(acts)), acts]  # (N,)
+    return np.minimum.reduceat(g_true, starts)  # (D,)
+
+
+def nonconformity(probs_list: Sequence[np.ndarray], actions_list: Sequence[np.ndarray]) -> np.ndarray:
+    """Eq. 2: r̄ᵢ = 1 − min_t g(τᵢ(t) | ℓᵢ(t)) for each calibration scenario. Returns (D,)."""
+    return 1.0 - true_action_scores(probs_list, actions_list)
+
+
+def conformal_rank(n: int, alpha: float) -> int:
+    """k = ⌈(n+1)(1−α)⌉, robust to float error in the product (e.g. 10·(1−0.7) → 3, not 4)."""
+    x = (n + 1) * (1.0 - check_alpha(alpha))
+    r = round(x)
+    return int(r) if abs(x - r) <= _CEIL_TOL * max(1.0, x) else math.ceil(x)
+
+
+def conformal_quantile(scores: np.ndarray, alpha: float) -> tuple[float, int]:
+    """Algorithm 1 line 3: q̂ = the k-th smallest score, k = ⌈(D+1)(1−α)⌉ (exact order statistic).
+
+    Returns (q̂, k). If k > D the quantile is +∞ in theory; we return q̂ = 1.0 (so δ = 1 − q̂ = 0 and
+    every prediction set is the full action set) and the caller can tell from k > len(scores).
+    """
+    scores = np.asarray(scores, dtype=np.float64)  # (D,)
+    n = scores.shape[0]
+    if n == 0:
+        raise CofineError(
+            "the calibration set is empty; score a calibration dataset with at least one scenario"
+        )
+    k = conformal_rank(n, alpha)
+    if k > n:
+        return 1.0, k
+    return float(np.partition(scores, k - 1)[k - 1]), k
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """Result of Algorithm 1: δ = 1 − q̂ used by eq. 1. ``n`` = D, ``full_sets`` = (k > D)."""
+
+    alpha: float
+    delta: float
+    qhat: float
+    k: int
+    n: int
+    full_sets: bool
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> Calibration:
+        try:
+            return cls(
+                alpha=float(d["alpha"]),
+                delta=float(d["delta"]),
+                qhat=float(d["qhat"]),
+                k=int(d["k"]),
+                n=int(d["n"]),
+                full_sets=bool(d.get("full_sets", int(d["k"]) > int(d["n"]))),
+            )
+        except (KeyError, TypeError, ValueError) as e:
+            raise CofineError(f"calibration record lacks or mangles {e}; re-run cofine calibrate") from None
+
+
+def calibrate(
+    probs_list: Sequence[np.ndarray], actions_list: Sequence[np.ndarray], alpha: float
+) -> Calibration:
+    """Algorithm 1 (ComputeConformalThreshold): eq. 2 scores, q̂ = Quantile_{1−α}, δ = 1 − q̂."""
+    return calibrate_scores(true_action_scores(probs_list, actions_list), alpha)
+
+
+def calibrate_scores(conformity: np.ndarray, alpha: float) -> Calibration:
+    """Algorithm 1 lines 3–4 from conformity scores sᵢ = min_t g(τᵢ(t)|ℓᵢ(t)) = 1 − r̄ᵢ, shape (D,).
+
+    δ is taken exactly as the sᵢ at rank k (not as 1 − (1 − sᵢ), which can round above sᵢ and drop that
+    scenario's true action from its own set). Warns (FullSetsWarning) and returns δ = 0 when k > D.
+    """
+    alpha = check_alpha(alpha)
+    s = np.asarray(conformity, dtype=np.float64)  # (D,)
+    n = s.shape[0]
+    if n == 0:
+        raise CofineError(
+            "the calibration set is empty; score a calibration dataset with at least one scenario"
+        )
+    qhat, k = conformal_quantile(1.0 - s, alpha)
+    if k > n:
+        warnings.warn(
+            f"calibration set of D={n} scenarios is too small for 1-alpha={1 - alpha:g} "
+            f"(k={k} > D): delta = 0, every prediction set is the full action set; use at least "
+            f"{math.ceil((1 - alpha) / alpha - _CEIL_TOL)} calibration scenarios",
+            FullSetsWarning,
+            stacklevel=3,
+        )
+        return Calibration(alpha=alpha, delta=0.0, qhat=1.0, k=k, n=n, full_sets=True)
+    delta = float(-np.partition(-s, k - 1)[k - 1])  # k-th largest s = k-th smallest r̄, mapped exactly
+    return Calibration(alpha=alpha, delta=delta, qhat=qhat, k=k, n=n, full_sets=False)
+
+
+def prediction_sets(probs: np.ndarray, delta: float) -> np.ndarray:
+    """Eq. 1: C(t) = {a ∈ A : g(a | ℓ(t)) ≥ δ}. ``probs`` (N, 6) → bool mask (N, 6); a row may be empty."""
+    probs = np.asarray(probs, dtype=np.float64)
+    if probs.ndim != 2 or probs.shape[1] != NUM_ACTIONS:
+        raise CofineError(f"scores of shape {probs.shape} are not (N, {NUM_ACTIONS})")
+    return probs >= float(delta)  # (N, 6)

@@ -1,0 +1,147 @@
+"""Paper §4.1 "Evaluation Metrics" of conformal prediction sets, offline on expert trajectories. Pure numpy.
+
+Offline evaluation scores every step t of a validation scenario with the prompt built from the *expert's*
+previous actions τ(1..t−1), exactly as the paper's tables do. This equals the closed loop with a helper that,
+whenever |C(t)| > 1, picks the expert action: as long as τ(t) ∈ C(t) at every step the closed-loop run
+follows the expert trajectory, so offline coverage = closed-loop success of that planner. They differ only
+when a set misses τ(t): offline counts a miss, whereas in the closed loop a wrong singleton is executed and
+the episode continues from a state the expert never visited (and may still succeed if the plan is not
+unique), and a helped step whose set lacks τ(t) halts the robot. See docs/conformal.md.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Sequence
+
+import numpy as np
+
+from cofine.conformal.calibration import (
+    FullSetsWarning,
+    _check_lists,
+    calibrate_scores,
+    prediction_sets,
+    true_action_scores,
+)
+from cofine.errors import CofineError
+
+METRIC_KEYS = (
+    "set_size",
+    "help_rate",
+    "coverage",
+    "verification_rate",
+    "autonomous_success_rate",
+    "top1_step_accuracy",
+    "top1_scenario_accuracy",
+    "empty_step_rate",
+    "empty_scenario_rate",
+    "n_scenarios",
+    "n_steps",
+)
+
+
+def _metrics(probs: np.ndarray, acts: np.ndarray, seg: np.ndarray, n_scen: int, delta: float) -> dict:
+    """Metrics of one group of steps. probs (N, 6), acts (N,), seg (N,) = scenario index in 0..n_scen-1."""
+    sets = prediction_sets(probs, delta)  # (N, 6)
+    size = sets.sum(axis=1)  # (N,)
+    n = len(acts)
+    covered = sets[np.arange(n), acts]  # (N,)
+    top1 = probs.argmax(axis=1) == acts  # (N,)
+    single = size == 1  # (N,)
+    exact = single & covered  # (N,)  C(t) = {τ(t)}
+    empty = size == 0  # (N,)
+
+    def all_steps(step_flags: np.ndarray) -> np.ndarray:  # (N,) bool -> (n_scen,) bool
+        bad = np.bincount(seg, weights=~step_flags, minlength=n_scen)
+        return bad == 0
+
+    return {
+        "set_size": float(size.mean()),
+        "help_rate": float((size > 1).mean()),
+        "coverage": float(all_steps(covered).mean()),
+        "verification_rate": float(all_steps(single).mean()),
+        "autonomous_success_rate": float(all_steps(exact).mean()),
+        "top1_step_accuracy": float(top1.mean()),
+        "top1_scenario_accuracy": float(all_steps(top1).mean()),
+        "empty_step_rate": float(empty.mean()),
+        "empty_scenario_rate": float((~all_steps(~empty)).mean()),
+        "n_scenarios": int(n_scen),
+        "n_steps": int(n),
+    }
+
+
+def evaluate_sets(
+    probs_list: Sequence[np.ndarray],
+    actions_list: Sequence[np.ndarray],
+    delta: float,
+    families: Sequence[str] | None = None,
+) -> dict:
+    """§4.1 metrics of C(t) = {a : g(a|ℓ(t)) ≥ δ} over validation scenarios (offline, expert prefixes).
+
+    - set_size: mean |C(t)| over all steps of all scenarios (i)
+    - help_rate: fraction of steps with |C(t)| > 1 (ii)
+    - coverage: fraction of scenarios with τ(t) ∈ C(t) at every step (iii)
+    - verification_rate: fraction of scenarios whose sets are all singletons (iv)
+    - autonomous_success_rate: fraction with C(t) = {τ(t)} at every step (completed alone and correctly)
+    - top1_step_accuracy / top1_scenario_accuracy: argmax g = τ(t) per step / at every step of a scenario
+    - empty_step_rate / empty_scenario_rate: C(t) = ∅ (the robot halts; counted as a miss by coverage)
+    With ``families`` (one per scenario) the result has ``per_family``: {family: same metrics}.
+    """
+    _check_lists(probs_list, actions_list)
+    if not probs_list:
+        raise CofineError(
+            "the validation set is empty; score a validation dataset with at least one scenario"
+        )
+    probs = np.concatenate([np.asarray(p, dtype=np.float64) for p in probs_list])  # (N, 6)
+    acts = np.concatenate([np.asarray(a, dtype=np.int64) for a in actions_list])  # (N,)
+    lengths = np.array([len(a) for a in actions_list])  # (D,)
+    seg = np.repeat(np.arange(len(lengths)), lengths)  # (N,)
+    out = {"delta": float(delta), **_metrics(probs, acts, seg, len(lengths), delta)}
+    if families is not None:
+        fam = np.asarray(list(families), dtype=object)  # (D,)
+        if len(fam) != len(lengths):
+            raise CofineError(
+                f"{len(fam)} families given for {len(lengths)} scenarios; give one per scenario"
+            )
+        out["per_family"] = {}
+        for name in sorted(set(fam.tolist())):
+            idx = np.flatnonzero(fam == name)  # scenarios of this family
+            remap = np.full(len(lengths), -1)
+            remap[idx] = np.arange(len(idx))
+            mask = remap[seg] >= 0  # (N,)
+            out["per_family"][name] = _metrics(probs[mask], acts[mask], remap[seg][mask], len(idx), delta)
+    return out
+
+
+def sweep_alphas(
+    cal_probs: Sequence[np.ndarray],
+    cal_actions: Sequence[np.ndarray],
+    val_probs: Sequence[np.ndarray],
+    val_actions: Sequence[np.ndarray],
+    alphas: Sequence[float],
+    families: Sequence[str] | None = None,
+) -> list[dict]:
+    """Calibrate on (cal_probs, cal_actions) at each α (Alg. 1) and evaluate on the validation set.
+
+    Returns one dict per α: {"alpha", "coverage_target" = 1−α, "delta", "qhat", "k", "n_cal",
+    "full_sets", **evaluate_sets(...)} — for Tables 1–4 (a few α) or plots (fine grids).
+    """
+    conformity = true_action_scores(cal_probs, cal_actions)  # (D,), computed once for all α
+    rows = []
+    for alpha in alphas:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", FullSetsWarning)  # reported per row as full_sets
+            cal = calibrate_scores(conformity, alpha)
+        res = evaluate_sets(val_probs, val_actions, cal.delta, families)
+        rows.append(
+            {
+                "alpha": cal.alpha,
+                "coverage_target": 1.0 - cal.alpha,
+                "qhat": cal.qhat,
+                "k": cal.k,
+                "n_cal": cal.n,
+                "full_sets": cal.full_sets,
+                **res,
+            }
+        )
+    return rows
