@@ -1,0 +1,148 @@
+"""Training losses over the six option logits: UA (cross-entropy), CoFine (eq. 3-4), UI (ConfTr).
+
+Every loss takes option logits ``(B, 6)`` (the answer position only, see
+``cofine.scoring.option_logits``), integer targets ``(B,)`` and the conformal threshold δ, and
+returns ``(total, terms)`` where ``terms`` holds detached 0-d tensors for logging: ``ce`` (always),
+``cp`` / ``ui`` (the method's own term), ``in_set`` (fraction with p_y ≥ δ), ``set_size`` (mean
+|C| = #{a : p_a ≥ δ}, eq. 1), ``singleton`` (fraction with |C| = 1) and ``acc`` (top-1 accuracy).
+Probabilities are computed in fp32 whatever the dtype of the logits.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from cofine.errors import CofineError
+
+METHODS = ("ua", "cofine", "ui")
+PSI_KINDS = ("hard", "sigmoid")
+
+
+def _check_lambda(lam: float) -> float:
+    lam = float(lam)
+    if not lam >= 0.0:  # also rejects NaN
+        raise CofineError(f"lambda must be >= 0 (eq. 3 uses λ > 0, UA is λ = 0), got {lam}; pass e.g. --lambda 0.1")
+    return lam
+
+
+def _prob_stats(probs: Tensor, targets: Tensor, delta: float | Tensor) -> dict[str, Tensor]:
+    """Set statistics of C = {a : p_a ≥ δ} (eq. 1) for logging; probs (B, 6), targets (B,)."""
+    with torch.no_grad():
+        in_set = probs >= delta  # (B, 6)
+        size = in_set.sum(dim=1).float()  # (B,)
+        p_y = probs.gather(1, targets[:, None]).squeeze(1)  # (B,)
+        return {
+            "in_set": (p_y >= delta).float().mean(),
+            "set_size": size.mean(),
+            "singleton": (size == 1).float().mean(),
+            "acc": (probs.argmax(dim=1) == targets).float().mean(),
+        }
+
+
+def _rival(probs: Tensor, targets: Tensor) -> tuple[Tensor, Tensor]:
+    """p_y = g(y|ℓ) and p_max = max_{a≠y} g(a|ℓ) (Alg. 2 line 6); both (B,)."""
+    p_y = probs.gather(1, targets[:, None]).squeeze(1)  # (B,)
+    others = probs.masked_fill(F.one_hot(targets, probs.shape[1]).bool(), float("-inf"))  # (B, 6)
+    return p_y, others.max(dim=1).values
+
+
+class CrossEntropy(nn.Module):
+    """Uncertainty-agnostic baseline (UA, §4.1): L = L_CE = −(1/B) Σ_j log g(y_j | ℓ_j).
+
+    Equals eq. (3) with λ = 0; δ is only used for the logged set statistics.
+    """
+
+    name = "ua"
+
+    def forward(self, logits: Tensor, targets: Tensor, delta: float | Tensor) -> tuple[Tensor, dict[str, Tensor]]:
+        logits = logits.float()  # (B, 6)
+        ce = F.cross_entropy(logits, targets)
+        probs = logits.softmax(dim=1)  # (B, 6)
+        return ce, {"ce": ce.detach(), **_prob_stats(probs.detach(), targets, delta)}
+
+
+class CoFineLoss(nn.Module):
+    """CoFineLLM loss, eq. (3)-(4) and Alg. 2 lines 6-8: L = L_CE + λ·L_CP with
+
+    L_CP = (1/|B|) Σ_{(ℓ,y)∈B} ψ(p_y, δ) · [p_max − δ]₊,
+
+    p_y = g(y|ℓ), p_max = max_{a≠y} g(a|ℓ) (the strongest rival), [x]₊ = max(x, 0).
+    ``psi="hard"``: ψ = 1(p_y ≥ δ), a constant gate (Appendix B): the gradient flows only through
+    [p_max − δ]₊. ``psi="sigmoid"``: ψ = σ(T (p_y − δ)) (§3.2), differentiable, → the indicator
+    as T → ∞. L_CP is zero when y ∉ C (hard ψ) or when C is the singleton {y} (p_max < δ).
+    """
+
+    name = "cofine"
+
+    def __init__(self, lam: float = 0.1, psi: str = "hard", temperature: float = 50.0):
+        super().__init__()
+        self.lam = _check_lambda(lam)
+        if psi not in PSI_KINDS:
+            raise CofineError(f"method.psi must be one of {', '.join(PSI_KINDS)}, got {psi!r}")
+        if psi == "sigmoid" and not temperature > 0:
+            raise CofineError(f"method.temperature must be > 0 for psi=sigmoid, got {temperature}")
+        self.psi = psi
+        self.temperature = float(temperature)
+
+    def forward(self, logits: Tensor, targets: Tensor, delta: float | Tensor) -> tuple[Tensor, dict[str, Tensor]]:
+        logits = logits.float()  # (B, 6)
+        ce = F.cross_entropy(logits, targets)
+        probs = logits.softmax(dim=1)  # (B, 6)
+        p_y, p_max = _rival(probs, targets)  # (B,), (B,)
+        if self.psi == "hard":
+            gate = (p_y >= delta).float().detach()  # (B,)
+        else:
+            gate = torch.sigmoid(self.temperature * (p_y - delta))  # (B,)
+        cp = (gate * torch.relu(p_max - delta)).mean()
+        total = ce + self.lam * cp
+        return total, {"ce": ce.detach(), "cp": cp.detach(), **_prob_stats(probs.detach(), targets, delta)}
+
+
+class ConfTrLoss(nn.Module):
+    """Uncertainty-informed baseline (UI, §4.1; ConfTr, Stutz et al. 2022):
+
+    C_k = σ((p_k − δ)/β),  L_UI = log((1 − C_y) + Σ_{k≠y} C_k + λ·max(0, Σ_k C_k − 1)),
+
+    averaged over the batch, β = 0.1. No cross-entropy term: when p_k is near 0 or 1, C_k saturates
+    and the gradient vanishes (the failure mode reported in §4.2). ``ce`` is logged, not optimised.
+    """
+
+    name = "ui"
+
+    def __init__(self, lam: float = 0.1, beta: float = 0.1):
+        super().__init__()
+        self.lam = _check_lambda(lam)
+        if not beta > 0:
+            raise CofineError(f"method.beta must be > 0, got {beta}; the paper uses 0.1")
+        self.beta = float(beta)
+
+    def forward(self, logits: Tensor, targets: Tensor, delta: float | Tensor) -> tuple[Tensor, dict[str, Tensor]]:
+        logits = logits.float()  # (B, 6)
+        probs = logits.softmax(dim=1)  # (B, 6)
+        soft = torch.sigmoid((probs - delta) / self.beta)  # (B, 6) soft membership C_k
+        onehot = F.one_hot(targets, probs.shape[1]).float()  # (B, 6)
+        c_y = (soft * onehot).sum(dim=1)  # (B,)
+        rivals = (soft * (1.0 - onehot)).sum(dim=1)  # (B,)
+        size_pen = torch.relu(soft.sum(dim=1) - 1.0)  # (B,)
+        inner = (1.0 - c_y) + rivals + self.lam * size_pen  # (B,)
+        ui = torch.log(inner.clamp_min(1e-12)).mean()
+        with torch.no_grad():
+            ce = F.cross_entropy(logits, targets)
+        return ui, {"ce": ce, "ui": ui.detach(), **_prob_stats(probs.detach(), targets, delta)}
+
+
+def make_loss(
+    method: str, lam: float | None = None, psi: str = "hard", temperature: float = 50.0, beta: float = 0.1
+) -> nn.Module:
+    """The loss module of ``method`` (ua | cofine | ui); ``lam=None`` means the method's default."""
+    if method == "ua":
+        if lam not in (None, 0, 0.0):
+            raise CofineError(f"method ua is the λ = 0 baseline, got lambda {lam}; drop --lambda or use --method cofine")
+        return CrossEntropy()
+    if method == "cofine":
+        return CoFineLoss(0.1 if lam is None else lam, psi=psi, temperature=temperature)
+    if method == "ui":
+        return ConfTrLoss(0.1 if lam is None else lam, beta=beta)
+    raise CofineError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
