@@ -1,0 +1,152 @@
+"""`cofine evaluate VAL_SCORES --calibration CALIB.json | --cal-scores CAL --alpha A ...`: §4.1 metrics table."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import warnings
+from pathlib import Path
+
+from cofine.conformal import (
+    FullSetsWarning,
+    check_alpha,
+    evaluate_sets,
+    format_table,
+    identity_mismatch,
+    read_calibration,
+    sweep_alphas,
+)
+from cofine.errors import CofineError
+from cofine.io import atomic_write_json, sha256_file, versions
+from cofine.scores_file import as_arrays, read_scores
+
+KIND = "cofine-evaluation"
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "evaluate",
+        help="prediction-set metrics (set size, help rate, coverage, verification rate) on validation scores",
+        description="Offline evaluation on expert trajectories, as in the paper's Tables 1-4. Give either a "
+        "calibration file or calibration scores plus one or more --alpha values (one table row per 1-alpha).",
+    )
+    p.add_argument("scores", metavar="VAL_SCORES", help="scores file of the validation set")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--calibration", metavar="CALIB.json", help="calibration file from `cofine calibrate`")
+    src.add_argument(
+        "--cal-scores", metavar="CAL_SCORES", help="calibration scores file; calibrate at each --alpha"
+    )
+    p.add_argument(
+        "--alpha", type=float, action="append", help="alpha with --cal-scores (repeatable; default 0.05)"
+    )
+    p.add_argument("--out", metavar="RESULT.json", help="write the results as JSON")
+    p.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
+    p.add_argument("--per-family", action="store_true", help="also print one table per mission family")
+    p.add_argument(
+        "--allow-mismatch", action="store_true", help="allow calibration and validation from different models"
+    )
+    p.set_defaults(func=run)
+
+
+def _check_identity(cal_meta: dict, cal_src: str, val_header: dict, val_src: str, allow: bool) -> None:
+    diffs = identity_mismatch(cal_meta, val_header)
+    if not diffs:
+        return
+    msg = f"calibration ({cal_src}) and validation scores ({val_src}) differ in {'; '.join(diffs)}"
+    if not allow:
+        raise CofineError(
+            f"{msg}; calibrate with scores of the same model and adapter, or pass --allow-mismatch"
+        )
+    print(f"cofine: warning: {msg} (allowed by --allow-mismatch)", file=sys.stderr)
+
+
+def _rows_from_calibration(args: argparse.Namespace, val: tuple, val_header: dict) -> tuple[list[dict], dict]:
+    if args.alpha:
+        raise CofineError("--alpha goes with --cal-scores; a --calibration file already fixes alpha")
+    cal, rec = read_calibration(args.calibration)
+    _check_identity(rec, args.calibration, val_header, args.scores, args.allow_mismatch)
+    res = evaluate_sets(val[0], val[1], cal.delta, families=val[2])
+    row = {
+        "alpha": cal.alpha,
+        "coverage_target": 1.0 - cal.alpha,
+        "qhat": cal.qhat,
+        "k": cal.k,
+        "n_cal": cal.n,
+    }
+    row.update(full_sets=cal.full_sets, **res)
+    source = {"calibration": args.calibration, "calibration_sha256": sha256_file(args.calibration)}
+    source.update(cal_scores=rec.get("scores"), model=rec.get("model"), adapter=rec.get("adapter"))
+    return [row], source
+
+
+def _rows_from_cal_scores(args: argparse.Namespace, val: tuple, val_header: dict) -> tuple[list[dict], dict]:
+    alphas = [check_alpha(a) for a in (args.alpha or [0.05])]
+    cal_header, cal_records = read_scores(args.cal_scores)
+    if not cal_records:
+        raise CofineError(f"calibration scores {args.cal_scores} contain no scenarios; score a non-empty set")
+    _check_identity(cal_header, args.cal_scores, val_header, args.scores, args.allow_mismatch)
+    cal_probs, cal_actions, _ = as_arrays(cal_records)
+    rows = sweep_alphas(cal_probs, cal_actions, val[0], val[1], alphas, families=val[2])
+    for r in rows:
+        if r["full_sets"]:
+            print(
+                f"cofine: warning: D={r['n_cal']} calibration scenarios are too few for 1-alpha="
+                f"{r['coverage_target']:g} (k={r['k']} > D): delta = 0, full sets",
+                file=sys.stderr,
+            )
+    source = {"cal_scores": args.cal_scores, "cal_scores_sha256": sha256_file(args.cal_scores)}
+    source.update(model=cal_header.get("model"), adapter=cal_header.get("adapter"))
+    return rows, source
+
+
+def run(args: argparse.Namespace) -> int:
+    out = Path(args.out) if args.out else None
+    if out is not None and out.exists() and not args.overwrite:
+        raise CofineError(f"{out} already exists; pass --overwrite to replace it or choose another --out")
+    val_header, val_records = read_scores(args.scores)
+    if not val_records:
+        raise CofineError(
+            f"validation scores {args.scores} contain no scenarios; score a non-empty validation set"
+        )
+    val = as_arrays(val_records)
+    if args.cal_scores is not None and Path(args.cal_scores).resolve() == Path(args.scores).resolve():
+        print(
+            "cofine: warning: calibrating and evaluating on the same scores file: coverage is optimistic",
+            file=sys.stderr,
+        )
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FullSetsWarning)
+        if args.calibration is not None:
+            rows, source = _rows_from_calibration(args, val, val_header)
+        else:
+            rows, source = _rows_from_cal_scores(args, val, val_header)
+    print(f"validation: {args.scores} ({rows[0]['n_scenarios']} scenarios, {rows[0]['n_steps']} steps)")
+    print(f"model: {val_header.get('model')}  adapter: {val_header.get('adapter')}")
+    print(format_table(rows))
+    if args.per_family:
+        for r in rows:
+            fam_rows = [
+                {**m, "family": f, "coverage_target": r["coverage_target"]}
+                for f, m in r["per_family"].items()
+            ]
+            print(f"\nper family at 1-alpha={r['coverage_target']:g} (delta={r['delta']:.6g}):")
+            print(
+                format_table(fam_rows, label_key="family", label_header="Family", show_coverage_target=False)
+            )
+    if out is not None:
+        result = {
+            "kind": KIND,
+            "schema": 1,
+            "val_scores": args.scores,
+            "val_scores_sha256": sha256_file(args.scores),
+            "val_dataset": val_header.get("dataset"),
+            "model": val_header.get("model"),
+            "adapter": val_header.get("adapter"),
+            "prompt_style": val_header.get("prompt_style"),
+            "calibration_source": source,
+            "rows": rows,
+            "versions": versions(),
+        }
+        atomic_write_json(out, result, overwrite=args.overwrite)
+        print(f"-> {out}")
+    return 0

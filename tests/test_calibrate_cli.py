@@ -1,0 +1,105 @@
+"""`cofine calibrate`: writes a correct CALIB.json; bad input fails with one line, exit 2, no file."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from cofine.cli.main import main
+from cofine.conformal import calibrate, read_calibration
+from cofine.scores_file import as_arrays, read_scores, write_scores
+
+FAMILIES = ("GoTo", "PickUp", "PickUpThenGoTo", "PutNext")
+
+
+def make_scores(path, n, seed=0, model="tiny:0", adapter=None, sharp=3.0):
+    """A synthetic scores file: n scenarios, horizons 1..6, the true action favoured by ``sharp``."""
+    rng = np.random.default_rng(seed)
+    recs = []
+    for i in range(n):
+        h = int(rng.integers(1, 7))
+        acts = rng.integers(0, 6, size=h)
+        logits = rng.normal(size=(h, 6))
+        logits[np.arange(h), acts] += sharp
+        p = np.exp(logits) / np.exp(logits).sum(axis=1, keepdims=True)
+        recs.append(
+            {"id": f"s{i:04d}", "family": FAMILIES[i % 4], "actions": acts.tolist(), "probs": p.tolist()}
+        )
+    header = {"model": model, "adapter": adapter, "prompt_style": "paper", "dataset": "d.jsonl"}
+    write_scores(path, header, recs, overwrite=True)
+    return path
+
+
+def test_calibrate_writes_record(tmp_path, capsys):
+    scores = make_scores(tmp_path / "cal.jsonl", 60, seed=1)
+    out = tmp_path / "calib.json"
+    assert main(["calibrate", str(scores), "--alpha", "0.1", "--out", str(out)]) == 0
+    rec = json.loads(out.read_text())
+    _, records = read_scores(scores)
+    expected = calibrate(*as_arrays(records)[:2], 0.1)
+    assert rec["kind"] == "cofine-calibration"
+    assert (rec["alpha"], rec["delta"], rec["qhat"], rec["k"], rec["n"]) == (
+        0.1,
+        expected.delta,
+        expected.qhat,
+        55,  # ceil(61 * 0.9)
+        60,
+    )
+    assert rec["full_sets"] is False and rec["empty_warning"] is None
+    assert rec["model"] == "tiny:0" and rec["adapter"] is None and rec["scores"] == str(scores)
+    assert len(rec["scores_sha256"]) == 64 and "numpy" in rec["versions"]
+    cal, _ = read_calibration(out)
+    assert cal == expected
+    assert f"delta={expected.delta:.6g}" in capsys.readouterr().out
+
+
+def test_calibrate_too_few_scenarios_warns(tmp_path, capsys):
+    scores = make_scores(tmp_path / "cal.jsonl", 10)
+    out = tmp_path / "calib.json"
+    assert main(["calibrate", str(scores), "--alpha", "0.05", "--out", str(out)]) == 0
+    rec = json.loads(out.read_text())
+    assert rec["full_sets"] is True and rec["delta"] == 0.0 and rec["k"] == 11
+    assert "too small" in rec["empty_warning"] or "too few" in rec["empty_warning"]
+    assert "cofine: warning:" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("alpha", ["0", "1", "1.5", "-0.2"])
+def test_bad_alpha(tmp_path, capsys, alpha):
+    scores = make_scores(tmp_path / "cal.jsonl", 20)
+    out = tmp_path / "calib.json"
+    assert main(["calibrate", str(scores), "--alpha", alpha, "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("cofine: error: alpha") and "(0, 1)" in err and "\n" not in err
+    assert not out.exists()
+
+
+def test_bad_inputs(tmp_path, capsys):
+    out = tmp_path / "calib.json"
+    # missing file
+    assert main(["calibrate", str(tmp_path / "nope.jsonl"), "--out", str(out)]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    # empty calibration set (valid header, no scenarios)
+    empty = tmp_path / "empty.jsonl"
+    write_scores(empty, {"model": "m"}, [])
+    assert main(["calibrate", str(empty), "--out", str(out)]) == 2
+    assert "no scenarios" in capsys.readouterr().err
+    # malformed
+    bad = tmp_path / "bad.jsonl"
+    bad.write_text(
+        '{"kind": "cofine-scores", "schema": 1}\n{"id": "x", "family": "GoTo", "actions": [0], "probs": [[1]]}\n'
+    )
+    assert main(["calibrate", str(bad), "--out", str(out)]) == 2
+    assert f"{bad}:2" in capsys.readouterr().err
+    assert not out.exists() and not any(p.name.startswith(".") for p in tmp_path.iterdir())
+
+
+def test_existing_out_needs_overwrite(tmp_path, capsys):
+    scores = make_scores(tmp_path / "cal.jsonl", 30)
+    out = tmp_path / "calib.json"
+    out.write_text("keep me")
+    assert main(["calibrate", str(scores), "--out", str(out)]) == 2
+    assert "--overwrite" in capsys.readouterr().err and out.read_text() == "keep me"
+    assert main(["calibrate", str(scores), "--out", str(out), "--overwrite"]) == 0
+    assert json.loads(out.read_text())["kind"] == "cofine-calibration"
