@@ -1,0 +1,154 @@
+"""Scenario datasets M_train / M_cal / validation (paper §2 "Calibration dataset", §4.1, §4.4).
+
+Record ``i`` of a split gets family ``families[i % len(families)]`` (equal counts ± 1) and is the
+first candidate seed ``seed_base + i * SEED_STRIDE + j`` (j = 0, 1, ...) whose expert plan is
+accepted (see :mod:`cofine.envs.expert`). ``seed_base`` is unique per (seed, distribution, split),
+so splits never share a seed, and records depend only on their index: the same arguments give the
+same records in the same order for any number of workers. Schema: docs/contracts.md, docs/datasets.md.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import sys
+from collections import Counter
+from collections.abc import Sequence
+
+from tqdm import tqdm
+
+from cofine.actions import ACTIONS
+from cofine.envs.expert import PlanRejected, solve
+from cofine.envs.levels import FAMILIES
+from cofine.envs.objects import DISTRIBUTIONS, check_distribution
+from cofine.errors import CofineError
+
+SCHEMA = 1
+SPLITS: tuple[str, ...] = ("train", "cal", "val")
+# Paper sizes (§4.1: 4,000 / 400 / 400 from D; §4.4: 80 validation scenarios from D′).
+DEFAULT_SIZES: dict[str, dict[str, int]] = {
+    "babyai": {"train": 4000, "cal": 400, "val": 400},
+    "minicity": {"train": 80, "cal": 80, "val": 80},
+}
+SEED_STRIDE = 100  # candidate seeds per record
+MAX_N = 100_000  # records per split, so that seed ranges never overlap
+_SPLIT_SPAN = SEED_STRIDE * MAX_N
+
+
+def seed_base(distribution: str, split: str, seed: int = 0) -> int:
+    """First candidate seed of a split; ranges of distinct (seed, distribution, split) are disjoint."""
+    slot = (seed * len(DISTRIBUTIONS) + DISTRIBUTIONS.index(distribution)) * len(SPLITS) + SPLITS.index(split)
+    return slot * _SPLIT_SPAN
+
+
+def check_families(families: Sequence[str] | None) -> tuple[str, ...]:
+    """Validate a family list (None = all four); raise a one-line CofineError on a bad name."""
+    if families is None:
+        return FAMILIES
+    fams = tuple(families)
+    bad = [f for f in fams if f not in FAMILIES]
+    if bad or not fams:
+        raise CofineError(
+            f"unknown mission family {bad[0] if bad else '(empty)'!r}; choose from {','.join(FAMILIES)}"
+        )
+    if len(set(fams)) != len(fams):
+        raise CofineError(f"family list {','.join(fams)} repeats a family; name each family once")
+    return fams
+
+
+def _solve(job: tuple[str, str, int, int, str, int]) -> tuple[int, dict | None, dict[str, int]]:
+    """Worker: record ``i`` (or None if all its candidate seeds fail) and its rejection counts."""
+    from cofine.envs import env_id
+
+    distribution, split, i, base, family, horizon_cap = job
+    eid = env_id(distribution, family)
+    rejected: Counter[str] = Counter()
+    for j in range(SEED_STRIDE):
+        seed = base + i * SEED_STRIDE + j
+        try:
+            actions, steps, env = solve(eid, seed, horizon_cap)
+        except PlanRejected as e:
+            rejected[e.reason] += 1
+            continue
+        u = env.unwrapped
+        record = {
+            "schema": SCHEMA,
+            "id": f"{distribution}-{split}-{i:05d}",
+            "distribution": distribution,
+            "split": split,
+            "family": u.mission_family,
+            "mission": u.mission,
+            "env_id": eid,
+            "seed": seed,
+            "horizon": len(actions),
+            "actions": actions,
+            "action_names": [ACTIONS[a] for a in actions],
+            "steps": steps,
+        }
+        return i, record, dict(rejected)
+    return i, None, dict(rejected)
+
+
+def generate_dataset(
+    distribution: str,
+    split: str,
+    n: int,
+    seed: int = 0,
+    families: Sequence[str] | None = None,
+    workers: int = 2,
+    horizon_cap: int = 64,
+    progress: bool = True,
+) -> tuple[list[dict], dict]:
+    """Generate ``n`` scenario records of one split; returns ``(records, stats)``.
+
+    ``stats``: ``n``, ``attempts`` (seeds tried), ``rejections`` (reason -> count, sorted),
+    ``families`` (family -> count). Deterministic in its arguments except ``workers``/``progress``,
+    which do not change the result.
+    """
+    check_distribution(distribution)
+    if split not in SPLITS:
+        raise CofineError(f"unknown split {split!r}; choose one of {', '.join(SPLITS)}")
+    if isinstance(n, bool) or not isinstance(n, int) or n <= 0:
+        raise CofineError(f"the number of scenarios must be a positive integer, got {n!r}; pass e.g. --n 100")
+    if n > MAX_N:
+        raise CofineError(f"at most {MAX_N} scenarios per split, got {n}; generate several splits/seeds")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise CofineError(f"the seed must be a non-negative integer, got {seed!r}")
+    if horizon_cap <= 0:
+        raise CofineError(f"the horizon cap must be positive, got {horizon_cap}; pass e.g. --horizon-cap 64")
+    if workers <= 0:
+        raise CofineError(f"the number of workers must be positive, got {workers}; pass e.g. --workers 2")
+    fams = check_families(families)
+    base = seed_base(distribution, split, seed)
+    jobs = [(distribution, split, i, base, fams[i % len(fams)], horizon_cap) for i in range(n)]
+
+    records: list[dict] = []
+    rejections: Counter[str] = Counter()
+    bar = tqdm(total=n, desc=f"{distribution}/{split}", unit="scn", disable=not progress, file=sys.stderr)
+    try:
+        if workers == 1:
+            results = map(_solve, jobs)
+            _consume(results, records, rejections, bar)
+        else:
+            with mp.get_context("spawn").Pool(workers) as pool:
+                _consume(pool.imap(_solve, jobs, chunksize=4), records, rejections, bar)
+    finally:
+        bar.close()
+    stats = {
+        "n": len(records),
+        "attempts": len(records) + sum(rejections.values()),
+        "rejections": dict(sorted(rejections.items())),
+        "families": dict(Counter(r["family"] for r in records)),
+    }
+    return records, stats
+
+
+def _consume(results, records: list[dict], rejections: Counter, bar: tqdm) -> None:
+    for i, record, rejected in results:
+        rejections.update(rejected)
+        if record is None:
+            raise CofineError(
+                f"record {i}: all {SEED_STRIDE} candidate seeds were rejected ({dict(rejected)}); "
+                "raise --horizon-cap or choose other families"
+            )
+        records.append(record)
+        bar.update(1)

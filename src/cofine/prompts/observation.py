@@ -1,0 +1,86 @@
+"""Text observations from percepts (paper §4.1 "Prompt Description" (2), Appendix A).
+
+Two styles, registered in :data:`STYLES`:
+
+``paper`` (default) — exactly Appendix A: one sentence per percept, in percept order::
+
+    You see a wall 2 steps back and 1 step left. You see a red ball 4 steps forward and 1 step right.
+    You see a blue box 5 steps right.
+
+The forward/back part comes first, then left/right; a zero part is omitted; "1 step" is singular;
+the article is "an" before a vowel ("You see an open red door ..."). If the agent carries an object,
+a last sentence says so: "You carry a red ball." (nothing is said when it carries nothing, as in
+Appendix A).
+
+``compact`` — for CPU-scale runs (about a third of the tokens). The wall is summarised by its
+distance in each of the four directions (the grid is a walled rectangle), then the other objects in
+percept order, then what is carried::
+
+    Walls: 2 back, 5 forward, 1 left, 6 right. Objects: red ball 4 forward 1 right; blue box 5 right.
+    Carrying: nothing.
+
+(``Objects: none.`` when there are none.)
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+
+def _article(name: str) -> str:
+    return "an" if name[:1] in "aeiou" else "a"
+
+
+def _steps(n: int) -> str:
+    return f"{n} step" if n == 1 else f"{n} steps"
+
+
+def paper_offset(forward: int, right: int) -> str:
+    """'2 steps back and 1 step left', '4 steps forward', '5 steps right', ..."""
+    parts = []
+    if forward:
+        parts.append(f"{_steps(abs(forward))} {'forward' if forward > 0 else 'back'}")
+    if right:
+        parts.append(f"{_steps(abs(right))} {'right' if right > 0 else 'left'}")
+    return " and ".join(parts)
+
+
+def paper_observation(percepts: Sequence[Sequence], carrying: str | None) -> str:
+    """Appendix A's observation text."""
+    sentences = [f"You see {_article(name)} {name} {paper_offset(f, r)}." for name, f, r in percepts]
+    if carrying:
+        sentences.append(f"You carry {_article(carrying)} {carrying}.")
+    return " ".join(sentences)
+
+
+def compact_offset(forward: int, right: int) -> str:
+    """'4 forward 1 right', '2 back', '5 right', ..."""
+    parts = []
+    if forward:
+        parts.append(f"{abs(forward)} {'forward' if forward > 0 else 'back'}")
+    if right:
+        parts.append(f"{abs(right)} {'right' if right > 0 else 'left'}")
+    return " ".join(parts)
+
+
+def compact_observation(percepts: Sequence[Sequence], carrying: str | None) -> str:
+    """Walls as four distances, objects as 'red ball 4 forward 1 right', then what is carried."""
+    walls = [(f, r) for name, f, r in percepts if name == "wall"]
+    objects = [(name, f, r) for name, f, r in percepts if name != "wall"]
+    text = []
+    if walls:
+        back = -min(f for f, _ in walls)
+        fwd = max(f for f, _ in walls)
+        left = -min(r for _, r in walls)
+        right = max(r for _, r in walls)
+        text.append(f"Walls: {back} back, {fwd} forward, {left} left, {right} right.")
+    items = "; ".join(f"{name} {compact_offset(f, r)}" for name, f, r in objects)
+    text.append(f"Objects: {items or 'none'}.")
+    text.append(f"Carrying: {carrying or 'nothing'}.")
+    return " ".join(text)
+
+
+STYLES: dict[str, Callable[[Sequence[Sequence], str | None], str]] = {
+    "paper": paper_observation,
+    "compact": compact_observation,
+}
