@@ -1,0 +1,57 @@
+"""`cofine experiment CONFIG.yaml|PRESET [--out DIR] [key=value ...]`: the paper's §4 in one command."""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+from pathlib import Path
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "experiment",
+        help="run the paper's experiments (Tables 1-4, report, plots) from a config or preset",
+        description=(
+            "Run the sweep of the paper's section 4: data, the pre-trained model, UA/UI/CoFine fine-tuned "
+            "with each seed, calibration at each 1-alpha, Tables 1-4, REPORT.md and plots. Resumable: run the "
+            "same command again to reuse finished sub-runs. Presets: configs/experiments/<name>.yaml."
+        ),
+    )
+    p.add_argument("config", help="experiment YAML file, or a preset name (smoke, quick, cpu, paper)")
+    p.add_argument(
+        "overrides", nargs="*", metavar="key=value", help="dotted config overrides, e.g. data.n_val=50"
+    )
+    p.add_argument("--out", help="run folder (default runs/experiments/<name>)")
+    p.add_argument(
+        "--plan", action="store_true", help="print the sub-runs and the a-priori time estimate, run nothing"
+    )
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from cofine.experiments import load_experiment_config, render_table, run_experiment
+    from cofine.experiments.config import resolve_model
+    from cofine.experiments.plan import plan_subruns
+
+    cfg = load_experiment_config(args.config, args.overrides)
+    out = Path(args.out) if args.out else Path("runs") / "experiments" / cfg.name
+    if args.plan:
+        from cofine.experiments.stages import RealStages
+
+        model, note = resolve_model(cfg.model, cfg.fallback_model)
+        stages = RealStages(cfg)
+        subs = plan_subruns(cfg, model, stages.speed, lambda spec: stages.train_steps(spec, out))
+        for i, sr in enumerate(subs, 1):
+            print(f"{i:>3}. {sr.key:<28} ~{sr.est_s / 60:6.1f} min")
+        print(
+            f"total ~{sum(s.est_s for s in subs) / 60:.0f} min (a-priori estimate){' - ' + note if note else ''}"
+        )
+        return 0
+    parts = ["cofine", "experiment", args.config, *(["--out", args.out] if args.out else []), *args.overrides]
+    command = " ".join(shlex.quote(a) for a in parts)
+    results = run_experiment(cfg, out, command=command)
+    t1 = results["tables"]["table1"]
+    print()
+    print(render_table("table1", t1, cfg.eval.coverage, cfg.data.n_val))
+    print(f"report: {out / 'REPORT.md'}  (all numbers: {out / 'results.json'})")
+    return 0

@@ -1,0 +1,192 @@
+"""Experiment configs (paper §4): dataclasses, presets, model resolution and config comparison.
+
+An experiment is one YAML file (or a preset name from ``configs/experiments/``) loaded through
+``cofine.config.load_config``: defaults <- YAML <- dotted ``key=value`` overrides. Unknown keys and
+wrong types are errors. Everything except the ``runtime`` section defines the results, so an output
+folder can only be resumed with the same values for those keys.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from cofine.config import load_config, to_dict
+from cofine.errors import CofineError
+
+PRESET_DIR_ENV = "COFINE_PRESETS"  # override the preset folder (tests, installed copies)
+
+
+@dataclass
+class DataSection:
+    """Scenario counts per split (§4.1: 4,000 train / 400 cal / 400 val from D, 80 val from D′)."""
+
+    seed: int = 0
+    n_train: int = 4000
+    n_cal: int = 400
+    n_val: int = 400
+    n_ood: int = 80
+    families: list[str] | None = None
+    horizon_cap: int = 64
+
+
+@dataclass
+class MethodsSection:
+    """Which models are trained (§4.1 "Baselines"): pre-trained, UA, UI, CoFine for each λ."""
+
+    pretrained: bool = True
+    ua: bool = True
+    ui: bool = True
+    ui_lambda: float | None = None  # ConfTr size-penalty weight; null = the training layer's default
+    cofine_lambdas: list[float] = field(default_factory=lambda: [0.1, 0.3, 0.5])
+    main_lambda: float = 0.1  # the λ of Tables 1, 2 and 4
+    seeds: list[int] = field(default_factory=lambda: [0, 1, 2])
+    ablation_seeds: list[int] | None = None  # seeds for the Table 3 λ other than main_lambda; null = seeds
+
+
+@dataclass
+class EvalSection:
+    """Coverage levels 1−α (Tables 1–4) and the fine grid for the α-curves."""
+
+    coverage: float = 0.95  # fine-tuning and Tables 1, 3, 4
+    table2_coverages: list[float] = field(default_factory=lambda: [0.85, 0.90, 0.96])
+    curve_min: float = 0.80
+    curve_max: float = 0.99
+    curve_step: float = 0.005
+    spread: str = "std"  # std (sample std over seeds) | minmax
+
+
+@dataclass
+class RuntimeSection:
+    """How, not what: these keys may change between resumes of one output folder."""
+
+    workers: int = 2
+    score_batch_size: int = 16
+    device: str | None = None
+    progress: bool = True
+
+
+@dataclass
+class ExperimentConfig:
+    """The whole sweep of §4; ``train`` holds overrides of ``cofine.training.TrainConfig`` for every run."""
+
+    name: str = "experiment"
+    model: str | None = None  # None/"embedded" = Gemma 3 270M; "tiny"; a Hugging Face id or a local path
+    fallback_model: str | None = None  # used when ``model`` is neither a local path nor in the HF cache
+    dtype: str | None = None
+    style: str = "paper"
+    data: DataSection = field(default_factory=DataSection)
+    methods: MethodsSection = field(default_factory=MethodsSection)
+    eval: EvalSection = field(default_factory=EvalSection)
+    train: dict[str, Any] = field(default_factory=dict)
+    runtime: RuntimeSection = field(default_factory=RuntimeSection)
+
+
+def preset_dir() -> Path:
+    """``configs/experiments`` of the source tree (or ``$COFINE_PRESETS``)."""
+    import os
+
+    env = os.environ.get(PRESET_DIR_ENV)
+    if env:
+        return Path(env)
+    return Path(__file__).resolve().parents[3] / "configs" / "experiments"
+
+
+def presets() -> list[str]:
+    d = preset_dir()
+    return sorted(p.stem for p in d.glob("*.yaml")) if d.is_dir() else []
+
+
+def resolve_config_path(name_or_path: str) -> Path:
+    """A YAML path, or a preset name -> ``configs/experiments/<name>.yaml``; unknown -> CofineError."""
+    p = Path(name_or_path)
+    if p.suffix in (".yaml", ".yml") or p.is_file() or "/" in name_or_path:
+        if not p.is_file():
+            raise CofineError(f"experiment config {p} does not exist; give a YAML file or a preset name")
+        return p
+    cand = preset_dir() / f"{name_or_path}.yaml"
+    if not cand.is_file():
+        names = ", ".join(presets()) or "(none found in configs/experiments)"
+        raise CofineError(f"unknown experiment preset '{name_or_path}'; presets: {names}")
+    return cand
+
+
+def _validate(cfg: ExperimentConfig) -> ExperimentConfig:
+    e, m, d = cfg.eval, cfg.methods, cfg.data
+    for lvl in [e.coverage, *e.table2_coverages, e.curve_min, e.curve_max]:
+        if not 0.0 < lvl < 1.0:
+            raise CofineError(f"coverage level {lvl} must be in (0, 1) (it is 1−α); fix eval.* in the config")
+    if not 0 < e.curve_step < e.curve_max - e.curve_min:
+        raise CofineError("eval.curve_step must be > 0 and smaller than curve_max − curve_min")
+    if e.spread not in ("std", "minmax"):
+        raise CofineError(f"eval.spread must be 'std' or 'minmax', got {e.spread!r}")
+    if any(lam < 0 for lam in m.cofine_lambdas) or m.main_lambda < 0:
+        raise CofineError("methods.cofine_lambdas and methods.main_lambda must be >= 0")
+    if m.main_lambda not in m.cofine_lambdas:
+        raise CofineError(
+            f"methods.main_lambda={m.main_lambda} must be one of methods.cofine_lambdas={m.cofine_lambdas}"
+        )
+    if not m.seeds or len(set(m.seeds)) != len(m.seeds):
+        raise CofineError("methods.seeds must be a non-empty list of distinct integers")
+    if not m.ua:
+        raise CofineError("methods.ua must be true: every table reports relative change against UA")
+    for key in ("n_train", "n_cal", "n_val", "n_ood"):
+        if getattr(d, key) < 0 or (key != "n_ood" and getattr(d, key) == 0):
+            raise CofineError(f"data.{key} must be positive, got {getattr(d, key)}")
+    if cfg.runtime.workers < 1 or cfg.runtime.score_batch_size < 1:
+        raise CofineError("runtime.workers and runtime.score_batch_size must be >= 1")
+    return cfg
+
+
+def load_experiment_config(name_or_path: str, overrides: list[str] | None = None) -> ExperimentConfig:
+    """Preset name or YAML path + dotted overrides -> validated ExperimentConfig."""
+    return _validate(load_config(ExperimentConfig, resolve_config_path(name_or_path), overrides))
+
+
+def defining_dict(cfg: ExperimentConfig) -> dict:
+    """The resolved config without the ``runtime`` section: what a run folder's results depend on."""
+    d = to_dict(cfg)
+    d.pop("runtime", None)
+    return d
+
+
+def diff_keys(a: Any, b: Any, prefix: str = "") -> list[str]:
+    """Dotted keys whose values differ between two nested dicts."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        out: list[str] = []
+        for k in sorted(set(a) | set(b)):
+            out += diff_keys(a.get(k, "<unset>"), b.get(k, "<unset>"), f"{prefix}{k}.")
+        return out
+    return [] if a == b else [prefix.rstrip(".")]
+
+
+def resolve_model(model: str | None, fallback: str | None) -> tuple[str | None, str | None]:
+    """Pick the model to load: ``model`` if it is local (path or HF cache), else ``fallback`` if set.
+
+    Returns (model_to_load, note) where note explains a fallback. ``None``/"embedded"/"tiny" are always local.
+    """
+    if model is None or model == "embedded" or model == "tiny" or model.startswith("tiny:"):
+        return model, None
+    if Path(model).expanduser().exists():
+        return str(Path(model).expanduser()), None
+    if fallback is None:
+        return model, None
+    if "/" in model and not model.startswith((".", "/", "~")) and _in_hf_cache(model):
+        return model, None
+    return fallback, (
+        f"model '{model}' is not a local path nor in the Hugging Face cache; using fallback_model "
+        f"'{fallback}' (download it first, e.g. `huggingface-cli download {model}`, or pass model=PATH)"
+    )
+
+
+def _in_hf_cache(repo_id: str) -> bool:
+    try:
+        from huggingface_hub import try_to_load_from_cache
+    except ImportError:  # pragma: no cover - transformers depends on huggingface_hub
+        return False
+    try:
+        hit = try_to_load_from_cache(repo_id, "config.json")
+    except Exception:  # malformed id etc.: not cached
+        return False
+    return isinstance(hit, str)

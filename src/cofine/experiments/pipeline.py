@@ -1,0 +1,187 @@
+"""``run_experiment``: the whole of paper §4 in one call — plan, run (resumable), analyse, report.
+
+Output folder::
+
+    config.yaml  experiment.json  versions.json   resolved config, resolved model, provenance
+    data/{train,cal,val,ood}.jsonl                the same scenarios for every method
+    runs/<method>-l<λ>-s<seed>/                   fine-tuning runs (cofine.training layout)
+    scores/<model>/{cal,val,ood}.jsonl            g(·|ℓ) of every model
+    done/<kind>-<name>.json                       done-markers of finished sub-runs
+    results.json  REPORT.md  *.png                every number, the four tables, the figures
+"""
+
+from __future__ import annotations
+
+import datetime
+import json
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from cofine.config import to_dict
+from cofine.errors import CofineError
+from cofine.experiments import analysis, plots
+from cofine.experiments.config import ExperimentConfig, defining_dict, diff_keys, resolve_model
+from cofine.experiments.plan import plan_subruns, trained_models
+from cofine.experiments.report import write_report
+from cofine.experiments.runner import is_disk_full, run_plan
+from cofine.io import atomic_write_json, atomic_write_text, versions
+
+STATE = "experiment.json"
+
+
+def _short(v: Any) -> str:
+    s = json.dumps(v)
+    return s if len(s) <= 40 else s[:37] + "..."
+
+
+def prepare_out(cfg: ExperimentConfig, out: Path, model: str | None) -> None:
+    """Create or check the run folder: a folder holding a different config (or model) is an error."""
+    state_path = out / STATE
+    want = {"kind": "cofine-experiment", "config": defining_dict(cfg), "resolved_model": model}
+    if state_path.is_file():
+        saved = json.loads(state_path.read_text(encoding="utf-8"))
+        diff = diff_keys(saved.get("config", {}), want["config"])
+        if diff:
+            old, new = saved.get("config", {}), want["config"]
+            what = "; ".join(f"{k}: {_short(_get(old, k))} -> {_short(_get(new, k))}" for k in diff[:6])
+            raise CofineError(
+                f"output folder {out} holds a run of a different config ({what}); pass a new --out for this "
+                "config, or run the same config again to resume that run"
+            )
+        if saved.get("resolved_model") != model:
+            raise CofineError(
+                f"output folder {out} was run with model {saved.get('resolved_model')!r}, now {model!r} would be "
+                "used; pass a new --out, or make the same model available again"
+            )
+    elif out.exists() and any(out.iterdir()):
+        raise CofineError(
+            f"output folder {out} is not empty and holds no cofine experiment; pass a new --out"
+        )
+    atomic_write_text(out / "config.yaml", yaml.safe_dump(to_dict(cfg), sort_keys=False))
+    atomic_write_json(out / "versions.json", versions())
+    if not state_path.is_file():
+        atomic_write_json(state_path, want)
+
+
+def _get(d: dict, dotted: str) -> Any:
+    for p in dotted.split("."):
+        if not isinstance(d, dict) or p not in d:
+            return "<unset>"
+        d = d[p]
+    return d
+
+
+def analyse(cfg: ExperimentConfig, out: Path) -> tuple[dict, dict, dict]:
+    """(models, aggregated groups, tables) from the scores files of every model."""
+    e = cfg.eval
+    grid = analysis.curve_levels(e.curve_min, e.curve_max, e.curve_step)
+    levels = sorted({e.coverage, *e.table2_coverages})
+    names: dict[str, str] = {}
+    if cfg.methods.pretrained:
+        names["pretrained"] = "pretrained"
+    names.update({tm["name"]: tm["group"] for tm in trained_models(cfg)})
+    models = {n: analysis.evaluate_model(out / "scores" / n, levels, grid, e.coverage) for n in names}
+    groups: dict[str, list[str]] = {}
+    for n, g in names.items():
+        groups.setdefault(g, []).append(n)
+    agg = analysis.aggregate(models, groups, e.spread)
+    tables = analysis.build_tables(agg, e.coverage, e.table2_coverages, cfg.methods.main_lambda)
+    return models, agg, tables
+
+
+def make_figures(cfg: ExperimentConfig, out: Path, agg: dict, logs: dict, groups_of: dict) -> dict[str, Path]:
+    lk = analysis.level_key(cfg.eval.coverage)
+    figs: dict[str, Path | None] = {
+        "alpha_curves.png": plots.plot_alpha_curves(agg, out / "alpha_curves.png", cfg.eval.coverage),
+        "training_curves.png": plots.plot_training_curves(logs, groups_of, out / "training_curves.png"),
+        "help_rate_per_family.png": plots.plot_family_help(agg, lk, "val", out / "help_rate_per_family.png"),
+        "set_size_hist.png": plots.plot_set_size_hist(agg, "val", lk, out / "set_size_hist.png"),
+    }
+    if cfg.data.n_ood > 0:
+        figs["help_rate_per_family_ood.png"] = plots.plot_family_help(
+            agg, lk, "ood", out / "help_rate_per_family_ood.png"
+        )
+    return {k: v for k, v in figs.items() if v is not None}
+
+
+def run_experiment(
+    cfg: ExperimentConfig,
+    out: str | Path,
+    stages: Callable | None = None,
+    command: str | None = None,
+) -> dict:
+    """Run (or resume) the sweep of §4 into ``out`` and write results.json, REPORT.md and the figures.
+
+    ``stages`` executes one sub-run (``stages(subrun, out) -> summary``); default: the real layers
+    (``RealStages``). Returns the results dict.
+    """
+    out = Path(out)
+    t0 = time.monotonic()
+    model, note = resolve_model(cfg.model, cfg.fallback_model)
+    if note:
+        print(f"cofine experiment: {note}", file=sys.stderr)
+    if stages is None:
+        from cofine.experiments.stages import RealStages
+
+        stages = RealStages(cfg)
+    try:
+        prepare_out(cfg, out, model)
+        speed = getattr(stages, "speed", None)
+        steps_fn = getattr(stages, "train_steps", None)
+        subruns = plan_subruns(cfg, model, speed, (lambda spec: steps_fn(spec, out)) if steps_fn else None)
+        if hasattr(stages, "check"):
+            stages.check(subruns, out)
+        markers = run_plan(subruns, out, stages, progress=cfg.runtime.progress)
+        models, agg, tables = analyse(cfg, out)
+        trained = trained_models(cfg)
+        logs = {tm["name"]: analysis.read_log(out / "runs" / tm["name"] / "log.jsonl") for tm in trained}
+        groups_of = {tm["name"]: tm["group"] for tm in trained}
+        figures = make_figures(cfg, out, agg, logs, groups_of)
+        results = {
+            "kind": "cofine-experiment-results",
+            "schema": 1,
+            "config": to_dict(cfg),
+            "run": _run_info(cfg, out, command, model, note, models, markers, stages, time.monotonic() - t0),
+            "tables": tables,
+            "groups": agg,
+            "models": models,
+            "training_logs": logs,
+            "figures": sorted(figures),
+        }
+        atomic_write_json(out / "results.json", results)
+        write_report(out / "REPORT.md", results, figures)
+    except OSError as e:
+        if is_disk_full(e):
+            raise CofineError(
+                f"disk full while writing to {out}: free space on that disk and run the same command again "
+                "(finished sub-runs are kept and reused)"
+            ) from e
+        raise
+    return results
+
+
+def _run_info(cfg, out, command, model, note, models, markers, stages, elapsed) -> dict:
+    describe = getattr(stages, "machine_description", None)
+    if describe is None:
+        from cofine.experiments.stages import machine_description as describe
+    identity = next((m.get("model") for m in models.values() if m.get("model")), model)
+    return {
+        "command": command or f"cofine experiment <config> --out {out}",
+        "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
+        "machine": describe(),
+        "model_identity": identity,
+        "resolved_model": model,
+        "model_note": note,
+        "elapsed_s": elapsed,
+        "n_subruns": len(markers),
+        "n_reused": sum(not m["ran"] for m in markers.values()),
+        "subruns": {
+            k: {"elapsed_s": m.get("elapsed_s", 0.0), "ran": m["ran"], "summary": m.get("summary")}
+            for k, m in markers.items()
+        },
+    }

@@ -1,0 +1,162 @@
+"""The report's figures (matplotlib, Agg backend, PNG): α-curves, training curves, per-family help rate,
+set-size histogram. Every function takes the aggregated results and writes one file atomically.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from cofine.io import atomic_open  # noqa: E402
+
+LOG_KEYS = ("loss", "ce", "cp", "ui", "delta", "train_acc", "cal_acc", "cal_set_size")
+LOG_KEY_LABELS = {"loss": "total loss", "ce": "L_CE", "cp": "L_CP", "ui": "L_UI (ConfTr)", "delta": "δ"}
+
+
+def label_of(group: str) -> str:
+    if group.startswith("cofine-l"):
+        return f"CoFine λ={group.split('-l', 1)[1]}"
+    return {"pretrained": "Pre-trained", "ua": "UA", "ui": "UI"}.get(group, group)
+
+
+def _colors(groups: Sequence[str]) -> dict[str, tuple]:
+    cmap = plt.get_cmap("tab10")
+    return {g: cmap(i % 10) for i, g in enumerate(groups)}
+
+
+def _save(fig: plt.Figure, path: Path) -> Path:
+    with atomic_open(path, "wb") as f:
+        fig.savefig(f, format="png", dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    return path
+
+
+def plot_alpha_curves(agg: dict, path: Path, main_level: float) -> Path:
+    """Help rate, set size and coverage against 1−α, one curve per method (mean; band = min–max over seeds)."""
+    groups = list(agg)
+    col = _colors(groups)
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
+    panels = [
+        ("help_rate", "Help rate ↓", 100.0),
+        ("set_size", "Set size ↓", 1.0),
+        ("coverage", "Coverage", 100.0),
+    ]
+    for ax, (m, title, scale) in zip(axes, panels, strict=True):
+        for g in groups:
+            c = agg[g]["curve"]
+            x = 100.0 * np.asarray(c["coverage_target"])
+            ax.plot(x, scale * np.asarray(c["mean"][m]), label=label_of(g), color=col[g], lw=2)
+            ax.fill_between(
+                x, scale * np.asarray(c["min"][m]), scale * np.asarray(c["max"][m]), color=col[g], alpha=0.15
+            )
+        if m == "coverage":
+            ax.plot(x, x, "k--", lw=1, label="target 1−α")
+        ax.axvline(100 * main_level, color="grey", ls=":", lw=1)
+        ax.set_xlabel("1−α (%)")
+        ax.set_ylabel(title + (" (%)" if scale == 100.0 else ""))
+        ax.set_title(title + " vs 1−α (validation, D)")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=9)
+    return _save(fig, path)
+
+
+def plot_training_curves(logs: dict[str, list[dict]], groups: dict[str, str], path: Path) -> Path | None:
+    """Loss terms and δ per epoch of every fine-tuning run (one line per run, colour = method)."""
+    keys = [k for k in LOG_KEYS if any(k in r and _num(r[k]) for rs in logs.values() for r in rs)]
+    if not keys:
+        return None
+    order = sorted(set(groups.values()))
+    col = _colors(order)
+    ncol = min(3, len(keys))
+    nrow = (len(keys) + ncol - 1) // ncol
+    fig, axes = plt.subplots(nrow, ncol, figsize=(5 * ncol, 3.6 * nrow), squeeze=False)
+    for ax, k in zip(axes.flat, keys, strict=False):
+        seen: set[str] = set()
+        for name, rows in logs.items():
+            pts = [(r.get("epoch", i + 1), r[k]) for i, r in enumerate(rows) if k in r and _num(r[k])]
+            if not pts:
+                continue
+            g = groups.get(name, name)
+            x, y = zip(*pts, strict=True)
+            ax.plot(
+                x,
+                y,
+                marker="." if len(pts) < 30 else None,
+                color=col[g],
+                alpha=0.8,
+                label=label_of(g) if g not in seen else None,
+            )
+            seen.add(g)
+        ax.set_title(LOG_KEY_LABELS.get(k, k) + " per epoch")
+        ax.set_xlabel("epoch")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    for ax in list(axes.flat)[len(keys) :]:
+        ax.axis("off")
+    return _save(fig, path)
+
+
+def _num(x: object) -> bool:
+    return isinstance(x, int | float) and not isinstance(x, bool) and np.isfinite(x)
+
+
+def plot_family_help(agg: dict, level: str, split: str, path: Path) -> Path | None:
+    """Help rate per mission family (grouped bars, one bar per method; error bar = spread over seeds)."""
+    groups = [g for g in agg if split in agg[g]["levels"].get(level, {})]
+    fams = sorted({f for g in groups for f in agg[g]["levels"][level][split]["per_family"]})
+    if not fams:
+        return None
+    col = _colors(list(agg))
+    w = 0.8 / len(groups)
+    fig, ax = plt.subplots(figsize=(max(6, 1.8 * len(fams) * max(1, len(groups) / 3)), 4))
+    for i, g in enumerate(groups):
+        pf = agg[g]["levels"][level][split]["per_family"]
+        y = [100 * pf[f]["help_rate"]["mean"] if f in pf else np.nan for f in fams]
+        e = [100 * pf[f]["help_rate"]["std"] if f in pf else 0 for f in fams]
+        ax.bar(
+            np.arange(len(fams)) + (i - (len(groups) - 1) / 2) * w,
+            y,
+            w,
+            yerr=e,
+            capsize=2,
+            color=col[g],
+            label=label_of(g),
+        )
+    ax.set_xticks(np.arange(len(fams)), fams)
+    ax.set_ylabel("help rate (%)")
+    ax.set_title(f"Help rate per mission family at 1−α = {level} ({'D' if split == 'val' else 'D′'})")
+    ax.legend(fontsize=8)
+    ax.grid(axis="y", alpha=0.3)
+    return _save(fig, path)
+
+
+def plot_set_size_hist(agg: dict, split: str, level: str, path: Path) -> Path:
+    """Fraction of steps with |C(t)| = 0..6 per method, pooled over seeds."""
+    groups = [g for g in agg if split in agg[g]["set_size_hist"]]
+    col = _colors(list(agg))
+    w = 0.8 / max(1, len(groups))
+    fig, ax = plt.subplots(figsize=(8, 4))
+    for i, g in enumerate(groups):
+        h = np.asarray(agg[g]["set_size_hist"][split], dtype=float)
+        ax.bar(
+            np.arange(len(h)) + (i - (len(groups) - 1) / 2) * w,
+            100 * h / max(1.0, h.sum()),
+            w,
+            color=col[g],
+            label=label_of(g),
+        )
+    ax.set_xticks(np.arange(7))
+    ax.set_xlabel("|C(t)| (0 = empty set: the robot halts; 1 = acts alone; >1 = asks for help)")
+    ax.set_ylabel("steps (%)")
+    ax.set_title(
+        f"Prediction-set sizes at 1−α = {level} ({'validation, D' if split == 'val' else 'OOD, D′'})"
+    )
+    ax.legend(fontsize=8)
+    ax.grid(axis="y", alpha=0.3)
+    return _save(fig, path)

@@ -1,0 +1,138 @@
+"""REPORT.md of an experiment: the four tables of §4, the figures, per-family and extra metrics appendices."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from cofine.experiments.analysis import TABLE_METRICS, level_key
+from cofine.experiments.plots import label_of
+from cofine.experiments.tables import COLUMNS, EXTRA_COLUMNS, _md, fmt_cell, render_table
+from cofine.io import atomic_write_text
+
+FIGURES = (
+    (
+        "alpha_curves.png",
+        "Help rate, set size and coverage against 1−α (fine grid, same scores; band = min–max over seeds)",
+    ),
+    ("training_curves.png", "Training curves: loss terms and δ per epoch of every fine-tuning run"),
+    ("help_rate_per_family.png", "Help rate per mission family (validation, D)"),
+    ("help_rate_per_family_ood.png", "Help rate per mission family (OOD, D′)"),
+    ("set_size_hist.png", "Histogram of prediction-set sizes (validation, D)"),
+)
+
+
+def _family_table(agg: dict, groups: list[str], lk: str, split: str) -> str:
+    body = []
+    for g in groups:
+        cell = agg.get(g, {}).get("levels", {}).get(lk, {}).get(split)
+        if not cell:
+            continue
+        for fam, st in cell["per_family"].items():
+            n = int(st["n_scenarios"]["mean"])
+            body.append(
+                [
+                    fam,
+                    label_of(g),
+                    str(n),
+                    *(fmt_cell(st[k], kind, None, b, False) for k, _, kind, b in COLUMNS),
+                ]
+            )
+    body.sort(key=lambda r: r[0])
+    return _md(["Family", "Method", "n", *(c[1] for c in COLUMNS)], body, left=2)
+
+
+def _extra_table(agg: dict, lk: str, split: str) -> str:
+    body = []
+    for g, a in agg.items():
+        cell = a["levels"].get(lk, {}).get(split)
+        if not cell:
+            continue
+        delta = a["levels"][lk]["delta"]
+        body.append(
+            [
+                label_of(g),
+                f"{delta['mean']:.4f}",
+                *(fmt_cell(cell[k], kind, None, b, False) for k, _, kind, b in EXTRA_COLUMNS),
+            ]
+        )
+    return _md(["Method", "δ", *(c[1] for c in EXTRA_COLUMNS)], body)
+
+
+def render_report(results: dict, figures: dict[str, Path]) -> str:
+    """The whole REPORT.md text from ``results`` (see pipeline.build_results) and the written figures."""
+    cfg, info = results["config"], results["run"]
+    cov = cfg["eval"]["coverage"]
+    lk = level_key(cov)
+    d = cfg["data"]
+    lines = [
+        f"# cofine experiment `{cfg['name']}`",
+        "",
+        f"- command: `{info['command']}`",
+        f"- date: {info['date']}; machine: {info['machine']}",
+        f"- model: `{info['model_identity']}` (config `model: {cfg['model']}`)"
+        + (f" — {info['model_note']}" if info.get("model_note") else ""),
+        f"- data: D (babyai) train {d['n_train']} / cal {d['n_cal']} / val {d['n_val']} scenarios, "
+        f"D′ (minicity) val {d['n_ood']}; prompt style `{cfg['style']}`; data seed {d['seed']}",
+        f"- seeds: {cfg['methods']['seeds']}; λ (Ours) = {cfg['methods']['main_lambda']:g}; sub-runs: "
+        f"{info['n_subruns']} ({info['n_reused']} reused); sweep time {info['elapsed_s'] / 60:.1f} min this invocation",
+        "- all numbers are in `results.json`; every model is calibrated on M_cal (Algorithm 1) at each 1−α and "
+        "evaluated offline on the expert trajectories of the validation scenarios (§4.1 metrics).",
+        "",
+    ]
+    t = results["tables"]
+    lines.append(render_table("table1", t["table1"], cov, d["n_val"]))
+    lines.append(render_table("table2", t["table2"], cov, d["n_val"]))
+    lines.append(render_table("table3", t["table3"], cov, d["n_val"]))
+    if "table4" in t:
+        lines.append(render_table("table4", t["table4"], cov, d["n_ood"]))
+    lines += ["## Figures", ""]
+    for fname, caption in FIGURES:
+        if fname in figures:
+            lines += [f"**{caption}.**", "", f"![{caption}]({fname})", ""]
+    agg = results["groups"]
+    t1_groups = [r["group"] for r in t["table1"]["rows"]]
+    lines += [
+        "## Appendix A: per-family breakdown",
+        "",
+        f"Validation (D) at 1−α = {cov:g}, the models of Table 1:",
+        "",
+        _family_table(agg, t1_groups, lk, "val"),
+        "",
+    ]
+    if "table4" in t:
+        lines += [
+            f"OOD (D′, minicity) at 1−α = {cov:g}, δ calibrated on D:",
+            "",
+            _family_table(agg, [r["group"] for r in t["table4"]["rows"]], lk, "ood"),
+            "",
+        ]
+    lines += [
+        "## Appendix B: further metrics",
+        "",
+        f"Validation (D) at 1−α = {cov:g}; δ = mean calibrated threshold; empty sets = steps with C(t) = ∅ "
+        "(the robot halts; counted as a coverage miss); autonomous success = every set is the singleton {τ(t)}.",
+        "",
+        _extra_table(agg, lk, "val"),
+        "",
+        "## Appendix C: sub-runs",
+        "",
+        _md(
+            ["Sub-run", "Time (s)", "This invocation"],
+            [
+                [k, f"{v['elapsed_s']:.1f}", "ran" if v["ran"] else "reused"]
+                for k, v in info["subruns"].items()
+            ],
+        ),
+        "",
+        "Resolved config: `config.yaml`; library versions: `versions.json`.",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def write_report(path: Path, results: dict, figures: dict[str, Path]) -> Path:
+    atomic_write_text(path, render_report(results, figures))
+    return path
+
+
+__all__ = ["FIGURES", "TABLE_METRICS", "render_report", "write_report"]

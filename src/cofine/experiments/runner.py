@@ -1,0 +1,150 @@
+"""Resumable execution of a sub-run plan: done-markers, reuse, progress with ETA, disk-full errors.
+
+Each finished sub-run writes ``<out>/done/<kind>-<name>.json`` atomically (its spec, elapsed seconds
+and a summary). A sub-run with a marker is reused and never re-run or overwritten; one without a marker
+is (re)started, and the stage itself resumes what it left on disk (e.g. the training checkpoint).
+"""
+
+from __future__ import annotations
+
+import errno
+import json
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from cofine.errors import CofineError
+from cofine.experiments.plan import SubRun
+from cofine.io import atomic_write_json
+
+Execute = Callable[[SubRun, Path], dict]
+
+
+def marker_path(out: Path, sr: SubRun) -> Path:
+    return out / "done" / f"{sr.kind}-{sr.name}.json"
+
+
+def read_marker(out: Path, sr: SubRun) -> dict | None:
+    """The done-marker of ``sr`` or None; a marker written for another spec is an error (never re-run)."""
+    p = marker_path(out, sr)
+    if not p.is_file():
+        return None
+    try:
+        m = json.loads(p.read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError):
+        raise CofineError(
+            f"done-marker {p} is unreadable; delete it to re-run sub-run {sr.key} (its outputs are kept)"
+        ) from None
+    if _jsonable(m.get("spec")) != _jsonable(sr.spec):
+        raise CofineError(
+            f"sub-run {sr.key} in {out} finished with a different spec than planned now; "
+            f"use a new --out (finished sub-runs are never overwritten)"
+        )
+    return m
+
+
+def _jsonable(x: Any) -> Any:
+    return json.loads(json.dumps(x, sort_keys=True))
+
+
+def is_disk_full(exc: BaseException) -> bool:
+    """True if ``exc`` or anything in its cause chain is ENOSPC (also torch/safetensors' wrapped errors)."""
+    seen: set[int] = set()
+    e: BaseException | None = exc
+    while e is not None and id(e) not in seen:
+        seen.add(id(e))
+        if isinstance(e, OSError) and e.errno in (errno.ENOSPC, errno.EDQUOT):
+            return True
+        if "No space left on device" in str(e) or "Disk quota exceeded" in str(e):
+            return True
+        e = e.__cause__ or e.__context__
+    return False
+
+
+def _hms(s: float) -> str:
+    s = int(max(0, round(s)))
+    return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}"
+
+
+class Progress:
+    """Sweep-level progress: which sub-run i/N, elapsed, ETA from a-priori costs rescaled by speed."""
+
+    def __init__(self, subruns: list[SubRun], out: Path, stream: Any = None) -> None:
+        self.subs = subruns
+        self.out = out
+        self.t0 = time.monotonic()
+        self.est_done: dict[str, float] = {}  # per kind: a-priori seconds of sub-runs run this session
+        self.real_done: dict[str, float] = {}  # per kind: their measured seconds
+        self.stream = stream if stream is not None else sys.stderr
+
+    def record(self, sr: SubRun, elapsed: float) -> None:
+        self.est_done[sr.kind] = self.est_done.get(sr.kind, 0.0) + sr.est_s
+        self.real_done[sr.kind] = self.real_done.get(sr.kind, 0.0) + elapsed
+
+    def eta(self, remaining: list[SubRun]) -> float:
+        """Remaining a-priori cost, rescaled per kind by measured/estimated time (all kinds if none ran)."""
+        est, real = sum(self.est_done.values()), sum(self.real_done.values())
+        overall = real / est if est > 0 else 1.0
+        total = 0.0
+        for s in remaining:
+            if marker_path(self.out, s).is_file():
+                continue
+            e = self.est_done.get(s.kind, 0.0)
+            total += s.est_s * (self.real_done[s.kind] / e if e > 0 else overall)
+        return total
+
+    def say(self, msg: str) -> None:
+        print(msg, file=self.stream, flush=True)
+
+    def line(self, i: int, sr: SubRun, what: str) -> str:
+        n = len(self.subs)
+        el = time.monotonic() - self.t0
+        return f"[{i:>{len(str(n))}}/{n}] {sr.kind} {sr.name}: {what} (elapsed {_hms(el)}, ETA {_hms(self.eta(self.subs[i:]))})"
+
+
+def run_plan(subruns: list[SubRun], out: Path, execute: Execute, progress: bool = True) -> dict[str, dict]:
+    """Run every sub-run not yet done, in order; returns {key: marker + {"ran": bool}} for all of them.
+
+    A disk-full error becomes a CofineError naming the sub-run and the fix; markers of finished
+    sub-runs are untouched, and the interrupted one resumes when the same command is run again.
+    """
+    prog = Progress(subruns, out, stream=None if progress else _Null())
+    markers: dict[str, dict] = {}
+    for i, sr in enumerate(subruns, 1):
+        m = read_marker(out, sr)
+        if m is not None:
+            markers[sr.key] = {**m, "ran": False}
+            prog.say(prog.line(i, sr, "done earlier, reused"))
+            continue
+        missing = [d for d in sr.deps if d not in markers]
+        if missing:
+            raise CofineError(f"sub-run {sr.key} needs {', '.join(missing)} first; the plan is out of order")
+        prog.say(prog.line(i - 1, sr, f"starting {i}/{len(subruns)}"))
+        t = time.monotonic()
+        try:
+            summary = execute(sr, out)
+            elapsed = time.monotonic() - t
+            m = {"key": sr.key, "spec": sr.spec, "meta": sr.meta, "elapsed_s": elapsed, "summary": summary}
+            atomic_write_json(marker_path(out, sr), _jsonable(m))
+        except BaseException as e:
+            if is_disk_full(e):
+                raise CofineError(
+                    f"disk full while running sub-run {sr.key} in {out}: free space on that disk and run the "
+                    f"same command again (finished sub-runs are kept and reused, {sr.key} resumes)"
+                ) from e
+            raise
+        markers[sr.key] = {**m, "ran": True}
+        prog.record(sr, elapsed)
+        prog.say(prog.line(i, sr, f"finished in {_hms(elapsed)}"))
+    prog.say(f"all {len(subruns)} sub-runs done (elapsed {_hms(time.monotonic() - prog.t0)})")
+    return markers
+
+
+class _Null:
+    def write(self, _s: str) -> int:
+        return 0
+
+    def flush(self) -> None:
+        pass

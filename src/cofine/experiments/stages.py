@@ -1,0 +1,241 @@
+"""The real stage functions behind each sub-run: they call the lower layers and never re-implement them.
+
+- data:  ``cofine.envs.generate_dataset`` -> ``data/<split>.jsonl`` (+ stats in the done-marker)
+- train: ``cofine.training.train`` (Algorithm 2) -> ``runs/<model>/`` (resumes its own checkpoint)
+- score: ``cofine.scoring.load_model`` once per model + ``Scorer.score_dataset`` per split ->
+         ``scores/<model>/<split>.jsonl`` (``cofine.scores_file`` format)
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import platform
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from cofine.errors import CofineError
+from cofine.experiments.config import ExperimentConfig
+from cofine.experiments.plan import STEPS_PER_SCENARIO, SubRun
+from cofine.io import read_jsonl, sha256_file, versions, write_jsonl
+
+# train.* keys the experiment sets itself for every sub-run (use the experiment's own keys instead)
+RESERVED_TRAIN_KEYS = {
+    "model.name": "model",
+    "model.dtype": "dtype",
+    "model.device": "runtime.device",
+    "data.train": "data.n_train",
+    "data.cal": "data.n_cal",
+    "data.style": "style",
+    "optim.seed": "methods.seeds",
+    "method.name": "methods.*",
+    "method.lam": "methods.cofine_lambdas / methods.ui_lambda",
+    "method.lambda": "methods.cofine_lambdas / methods.ui_lambda",
+    "conformal.alpha": "eval.coverage",
+    "progress": "runtime.progress",
+}
+
+
+def _yaml_value(v: Any) -> str:
+    return yaml.safe_dump(v, default_flow_style=True, width=10**9).removesuffix("\n...\n").strip()
+
+
+def flatten(d: dict, prefix: str = "") -> dict[str, Any]:
+    """{"a": {"b": 1}} -> {"a.b": 1}; keys given dotted at the top stay as they are."""
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict) and v:
+            out.update(flatten(v, key + "."))
+        else:
+            out[key] = v
+    return out
+
+
+def train_overrides(spec: dict, data_dir: Path, runtime: dict) -> list[str]:
+    """Dotted overrides of ``TrainConfig`` for one training sub-run (experiment's ``train`` + its own keys)."""
+    user = flatten(spec["train"])
+    for key in user:
+        if key in RESERVED_TRAIN_KEYS:
+            raise CofineError(
+                f"config key 'train.{key}' is set by the experiment for every run; use '{RESERVED_TRAIN_KEYS[key]}'"
+            )
+    own: dict[str, Any] = {
+        "model.name": spec["model"],
+        "model.dtype": spec["dtype"] or "auto",
+        "model.device": runtime.get("device"),
+        "data.train": str(data_dir / "train.jsonl"),
+        "data.cal": str(data_dir / "cal.jsonl"),
+        "data.style": spec["style"],
+        "optim.seed": spec["seed"],
+        "method.name": spec["method"],
+        "conformal.alpha": spec["alpha"],
+        "progress": bool(runtime.get("progress", True)),
+    }
+    if spec["lambda"] is not None:
+        own["method.lambda"] = spec["lambda"]
+    return [f"{k}={_yaml_value(v)}" for k, v in {**user, **own}.items()]
+
+
+def machine_description() -> str:
+    """CPU/GPU of this machine in words, for the report header."""
+    import torch
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    gpu = f", GPU {torch.cuda.get_device_name(0)}" if torch.cuda.is_available() else ", no GPU"
+    return f"{cpu} ({n} cores available){gpu}, {platform.system()} {platform.release()}"
+
+
+class RealStages:
+    """Executes sub-runs with the project's layers. ``speed`` gives a-priori seconds for the ETA."""
+
+    def __init__(self, cfg: ExperimentConfig) -> None:
+        self.cfg = cfg
+        self.runtime = {
+            "device": cfg.runtime.device,
+            "progress": cfg.runtime.progress,
+            "workers": cfg.runtime.workers,
+            "batch_size": cfg.runtime.score_batch_size,
+        }
+        self.speed = self._speed()
+
+    def _speed(self) -> dict[str, float]:
+        import torch
+
+        model = self.cfg.model
+        if model is not None and (model == "tiny" or model.startswith("tiny:")):
+            return {"score_prompt_s": 0.004, "train_step_s": 0.05, "data_scenario_s": 0.03}
+        if torch.cuda.is_available():
+            return {"score_prompt_s": 0.01, "train_step_s": 0.15, "data_scenario_s": 0.03}
+        per_prompt = 0.08 if self.cfg.style == "compact" else 0.25  # measured orders on a 2-core AMX CPU
+        return {
+            "score_prompt_s": per_prompt,
+            "train_step_s": 1.9 * per_prompt / 0.08,
+            "data_scenario_s": 0.05,
+        }
+
+    # ------------------------------------------------------------ planning helpers
+
+    def train_config(self, spec: dict, out: Path):
+        from cofine.training.config import load_train_config
+
+        return load_train_config(None, train_overrides(spec, out / "data", self.runtime))
+
+    def train_steps(self, spec: dict, out: Path) -> tuple[int, int]:
+        """(optimizer steps, δ recalibrations) of a training sub-run, for the ETA."""
+        t = self.train_config(spec, out)
+        per_epoch = t.optim.steps_per_epoch
+        if per_epoch is None:
+            per_epoch = math.ceil(self.cfg.data.n_train * STEPS_PER_SCENARIO / t.optim.batch_size)
+        return t.optim.epochs * per_epoch, math.ceil(t.optim.epochs / t.conformal.K)
+
+    def check(self, subruns: list[SubRun], out: Path) -> None:
+        """Validate every training config before anything runs (unknown train.* keys fail early)."""
+        for sr in subruns:
+            if sr.kind == "train":
+                self.train_config(sr.spec, out)
+
+    # ------------------------------------------------------------ execution
+
+    def __call__(self, sr: SubRun, out: Path) -> dict:
+        return {"data": self.data, "train": self.train, "score": self.score}[sr.kind](sr, out)
+
+    def data(self, sr: SubRun, out: Path) -> dict:
+        from cofine.envs import generate_dataset
+
+        s = sr.spec
+        records, st = generate_dataset(
+            s["distribution"],
+            s["split"],
+            s["n"],
+            seed=s["seed"],
+            families=s["families"],
+            workers=self.runtime["workers"],
+            horizon_cap=s["horizon_cap"],
+            progress=self.runtime["progress"],
+        )
+        path = out / "data" / f"{sr.name}.jsonl"
+        write_jsonl(path, records)
+        return {"path": str(path.relative_to(out)), "n": len(records), "stats": _plain(st)}
+
+    def train(self, sr: SubRun, out: Path) -> dict:
+        from cofine.training import train
+
+        run_dir = out / "runs" / sr.name
+        resume = run_dir.is_dir() and any(run_dir.iterdir())
+        final = Path(train(self.train_config(sr.spec, out), run_dir, resume=resume))
+        meta_path = final / "adapter" / "cofine_adapter.json"
+        meta = _read_json(meta_path)
+        return {"run_dir": str(run_dir.relative_to(out)), "resumed": resume, "delta": meta.get("delta")}
+
+    def score(self, sr: SubRun, out: Path) -> dict:
+        from cofine.scores_file import read_scores, write_scores
+        from cofine.scoring import Scorer, load_model
+
+        s = sr.spec
+        adapter = str(out / s["adapter"]) if s["adapter"] else None
+        loaded = load_model(s["model"], adapter=adapter, device=self.runtime["device"], dtype=s["dtype"])
+        scorer = Scorer(loaded, batch_size=self.runtime["batch_size"], progress=self.runtime["progress"])
+        done = {}
+        for split in s["splits"]:
+            path = out / "scores" / sr.name / f"{split}.jsonl"
+            if path.is_file():  # written atomically by an interrupted earlier attempt: reuse if same model
+                header, _ = read_scores(path)
+                if (
+                    header.get("model") == loaded.identity
+                    and header.get("adapter") == loaded.adapter_identity
+                ):
+                    done[split] = str(path.relative_to(out))
+                    continue
+            data_path = out / "data" / f"{split}.jsonl"
+            records = read_jsonl(data_path)
+            probs = scorer.score_dataset(records, s["style"])
+            header = {
+                "model": loaded.identity,
+                "adapter": loaded.adapter_identity,
+                "prompt_style": s["style"],
+                "dataset": str(data_path.relative_to(out)),
+                "dataset_sha256": sha256_file(data_path),
+                "versions": versions(),
+            }
+            recs = [
+                {"id": r["id"], "family": r["family"], "actions": r["actions"], "probs": p}
+                for r, p in zip(records, probs, strict=True)
+            ]
+            write_scores(path, header, recs, overwrite=True)
+            done[split] = str(path.relative_to(out))
+        return {"model": loaded.identity, "adapter": loaded.adapter_identity, "files": done}
+
+
+def _read_json(path: Path) -> dict:
+    import json
+
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return {}
+
+
+def _plain(x: Any) -> Any:
+    """Make dataset stats JSON-friendly (dataclasses, Counters, tuples)."""
+    import dataclasses
+
+    if dataclasses.is_dataclass(x) and not isinstance(x, type):
+        return _plain(dataclasses.asdict(x))
+    if isinstance(x, dict):
+        return {str(k): _plain(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_plain(v) for v in x]
+    if isinstance(x, int | float | str | bool) or x is None:
+        return x
+    return str(x)

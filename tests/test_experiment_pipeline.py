@@ -1,0 +1,188 @@
+"""The experiment sweep with fake stage functions: planning, resume, config errors, disk full, report."""
+
+from __future__ import annotations
+
+import errno
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cofine.errors import CofineError
+from cofine.experiments import load_experiment_config, plan_subruns, run_experiment
+from cofine.experiments.runner import is_disk_full
+from cofine.io import atomic_write_json, write_jsonl
+from cofine.scores_file import write_scores
+
+FAMS = ("GoTo", "PickUp", "PickUpThenGoTo", "PutNext")
+BOOST = {"pretrained": 0.0, "ua": 3.0, "ui": 0.2, "cofine": 3.6}
+
+
+class FakeStages:
+    """Stands in for envs/training/scoring: synthetic scenarios, logs and scores (better for CoFine)."""
+
+    def __init__(self, fail_on: str | None = None, exc: BaseException | None = None):
+        self.calls: list[str] = []
+        self.fail_on, self.exc = fail_on, exc
+
+    def __call__(self, sr, out: Path) -> dict:
+        self.calls.append(sr.key)
+        if sr.key == self.fail_on:
+            raise self.exc
+        return getattr(self, sr.kind)(sr, out)
+
+    def data(self, sr, out):
+        rng = np.random.default_rng(abs(hash(sr.name)) % 2**32)
+        recs = []
+        for i in range(sr.spec["n"]):
+            h = int(rng.integers(2, 8))
+            recs.append(
+                {"id": f"{sr.name}-{i}", "family": FAMS[i % 4], "actions": rng.integers(0, 6, h).tolist()}
+            )
+        write_jsonl(out / "data" / f"{sr.name}.jsonl", recs)
+        return {"n": len(recs)}
+
+    def train(self, sr, out):
+        d = out / "runs" / sr.name
+        rows = [{"epoch": e, "loss": 1.0 / e, "ce": 0.9 / e, "delta": 0.1 + 0.01 * e} for e in range(1, 4)]
+        write_jsonl(d / "log.jsonl", rows)
+        atomic_write_json(d / "adapter" / "cofine_adapter.json", {"delta": 0.13})
+        return {"delta": 0.13}
+
+    def score(self, sr, out):
+        from cofine.io import read_jsonl
+
+        method = sr.meta.get("method", "pretrained")
+        lam = sr.meta.get("lambda") or 0.0
+        seed = sr.meta.get("seed") or 0
+        for split in sr.spec["splits"]:
+            rng = np.random.default_rng([seed, len(split), int(100 * lam)])
+            recs = []
+            for r in read_jsonl(out / "data" / f"{split}.jsonl"):
+                a = np.asarray(r["actions"])
+                logits = rng.normal(size=(len(a), 6))
+                logits[np.arange(len(a)), a] += BOOST[method] + lam
+                p = np.exp(logits) / np.exp(logits).sum(axis=1, keepdims=True)
+                recs.append({"id": r["id"], "family": r["family"], "actions": r["actions"], "probs": p})
+            header = {"model": "fake:base", "adapter": sr.spec["adapter"], "prompt_style": "compact"}
+            write_scores(out / "scores" / sr.name / f"{split}.jsonl", header, recs, overwrite=True)
+        return {}
+
+
+SMALL = [
+    "data.n_train=8",
+    "data.n_cal=60",
+    "data.n_val=40",
+    "data.n_ood=20",
+    "methods.seeds=[0,1]",
+    "runtime.progress=false",
+]
+
+
+def _cfg(extra=()):
+    return load_experiment_config("smoke", SMALL + list(extra))
+
+
+def test_plan_orders_data_train_score_and_names_runs():
+    cfg = _cfg()
+    subs = plan_subruns(cfg, "tiny")
+    keys = [s.key for s in subs]
+    assert keys[:4] == ["data/train", "data/cal", "data/val", "data/ood"]
+    assert "train/ua-l0-s1" in keys and "train/cofine-l0.3-s0" in keys and "score/pretrained" in keys
+    for s in subs:  # every dependency is planned before the sub-run that needs it
+        assert all(keys.index(d) < keys.index(s.key) for d in s.deps)
+    n_trained = 2 * (2 + len(cfg.methods.cofine_lambdas))  # UA, UI, CoFine λ... with 2 seeds
+    assert sum(s.kind == "train" for s in subs) == n_trained
+
+
+def test_ablation_seeds_only_change_the_other_lambdas():
+    cfg = _cfg(["methods.ablation_seeds=[0]"])
+    names = {s.name for s in plan_subruns(cfg, "tiny") if s.kind == "train"}
+    assert {"cofine-l0.1-s0", "cofine-l0.1-s1", "cofine-l0.5-s0"} <= names
+    assert "cofine-l0.5-s1" not in names
+
+
+def test_sweep_with_fake_stages_writes_tables_report_and_reuses_subruns(tmp_path):
+    cfg = _cfg()
+    out = tmp_path / "exp"
+    fake = FakeStages()
+    res = run_experiment(cfg, out, stages=fake)
+    n = len(fake.calls)
+    assert n == len(plan_subruns(cfg, "tiny"))
+    t1 = res["tables"]["table1"]["rows"]
+    assert [r["label"] for r in t1] == ["Pre-trained", "UA", "UI", "Ours (λ=0.1)"]
+    ours, ua = t1[3], t1[1]
+    assert ours["n_seeds"] == 2 and ua["rel"] is None
+    exp_rel = (ours["stats"]["help_rate"]["mean"] - ua["stats"]["help_rate"]["mean"]) / ua["stats"][
+        "help_rate"
+    ]["mean"]
+    assert ours["rel"]["help_rate"] == pytest.approx(100 * exp_rel)
+    assert [b["coverage_target"] for b in res["tables"]["table2"]["levels"]] == [0.85, 0.90, 0.96]
+    assert [r["label"] for r in res["tables"]["table3"]["rows"]] == ["UA", "λ=0.5", "λ=0.3", "λ=0.1"]
+    assert res["tables"]["table4"]["split"] == "ood"
+    # conformal guarantee on exchangeable fake data: coverage near 1-α, not far below
+    for r in t1:
+        assert r["stats"]["coverage"]["mean"] >= 0.80
+    report = (out / "REPORT.md").read_text()
+    for title in (
+        "**Table 1.**",
+        "**Table 2.**",
+        "**Table 3.**",
+        "**Table 4.**",
+        "Appendix A",
+        "alpha_curves.png",
+    ):
+        assert title in report
+    for f in ("alpha_curves.png", "training_curves.png", "help_rate_per_family.png", "set_size_hist.png"):
+        assert (out / f).stat().st_size > 1000
+    saved = json.loads((out / "results.json").read_text())
+    assert saved["tables"]["table1"]["rows"][1]["label"] == "UA"
+    # second run: everything reused, nothing executed again
+    fake2 = FakeStages()
+    res2 = run_experiment(cfg, out, stages=fake2)
+    assert fake2.calls == []
+    assert res2["run"]["n_reused"] == n
+    assert res2["tables"]["table1"] == res["tables"]["table1"]
+
+
+def test_different_config_in_the_same_out_dir_is_refused(tmp_path):
+    out = tmp_path / "exp"
+    run_experiment(_cfg(), out, stages=FakeStages())
+    with pytest.raises(CofineError, match=r"different config \(data.n_val: 40 -> 41\).*new --out"):
+        run_experiment(_cfg(["data.n_val=41"]), out, stages=FakeStages())
+    # runtime keys may change between resumes
+    run_experiment(_cfg(["runtime.score_batch_size=3"]), out, stages=FakeStages())
+
+
+def test_non_experiment_folder_is_refused(tmp_path):
+    (tmp_path / "x.txt").write_text("mine")
+    with pytest.raises(CofineError, match="not empty and holds no cofine experiment"):
+        run_experiment(_cfg(), tmp_path, stages=FakeStages())
+
+
+def test_disk_full_keeps_finished_subruns_and_resumes(tmp_path):
+    cfg = _cfg()
+    out = tmp_path / "exp"
+    boom = OSError(errno.ENOSPC, "No space left on device")
+    with pytest.raises(CofineError, match="disk full while running sub-run train/ua-l0-s1.*free space"):
+        run_experiment(cfg, out, stages=FakeStages(fail_on="train/ua-l0-s1", exc=boom))
+    done = sorted(p.name for p in (out / "done").iterdir())
+    assert "train-ua-l0-s0.json" in done and "train-ua-l0-s1.json" not in done
+    before = (out / "done" / "train-ua-l0-s0.json").read_bytes()
+    fake = FakeStages()
+    run_experiment(cfg, out, stages=fake)
+    assert fake.calls[0] == "train/ua-l0-s1"  # picks up exactly where it stopped
+    assert (out / "done" / "train-ua-l0-s0.json").read_bytes() == before
+
+
+def test_disk_full_is_recognised_through_wrapping():
+    inner = OSError(errno.ENOSPC, "No space left on device")
+    try:
+        try:
+            raise inner
+        except OSError as e:
+            raise RuntimeError("file write failed") from e
+    except RuntimeError as outer:
+        assert is_disk_full(outer)
+    assert not is_disk_full(RuntimeError("other"))
