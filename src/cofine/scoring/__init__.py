@@ -1,1 +1,45 @@
+"""Scoring: the LLM g and its confidence scores g(a | ℓ) over the six options (paper §2, eq. 1).
 
+The only stage that runs the language model for inference; training reuses ``option_logits``.
+"""
+
+from cofine.scoring.device import cpu_supports_bf16, resolve_device, resolve_dtype
+from cofine.scoring.models import (
+    ADAPTER_META,
+    EMBEDDED,
+    LoadedModel,
+    cache_root,
+    check_option_tokens,
+    embedded_dir,
+    embedded_identity,
+    embedded_tokenizer,
+    load_model,
+)
+from cofine.scoring.options import check_lengths, encode_prompts, length_batches, option_logits, pad_batch
+from cofine.scoring.scorer import Scorer
+from cofine.scoring.shard import Shard
+from cofine.scoring.tiny import build_tiny, tiny_config
+
+__all__ = [
+    "ADAPTER_META",
+    "EMBEDDED",
+    "LoadedModel",
+    "Scorer",
+    "Shard",
+    "build_tiny",
+    "cache_root",
+    "check_lengths",
+    "check_option_tokens",
+    "cpu_supports_bf16",
+    "embedded_dir",
+    "embedded_identity",
+    "embedded_tokenizer",
+    "encode_prompts",
+    "length_batches",
+    "load_model",
+    "option_logits",
+    "pad_batch",
+    "resolve_device",
+    "resolve_dtype",
+    "tiny_config",
+]

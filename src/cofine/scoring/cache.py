@@ -1,0 +1,71 @@
+"""On-disk cache of option probabilities, keyed by (model, adapter, dtype, answer prefix, prompt).
+
+Each flush writes a new ``.npz`` chunk atomically (temp file + rename) and never rewrites an old
+one, so several processes (shards) may share a cache folder and a killed run loses at most the
+entries since its last flush. A cached row is the exact float32 array computed before.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import uuid
+from pathlib import Path
+
+import numpy as np
+
+from cofine.errors import CofineError
+from cofine.io import atomic_open
+
+
+def prompt_key(prompt: str) -> str:
+    return hashlib.sha256(prompt.encode("utf-8")).hexdigest()[:32]
+
+
+class ScoreCache:
+    """Prompt → (6,) float32 probabilities for one scoring setup, stored under ``root/<setup hash>/``."""
+
+    def __init__(self, root: str | Path, setup: str):
+        self.setup = setup
+        self.dir = Path(root).expanduser() / hashlib.sha256(setup.encode()).hexdigest()[:16]
+        try:
+            self.dir.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise CofineError(f"cannot create score cache {self.dir}: {e.strerror}; pass a writable --cache") from e
+        (self.dir / "SETUP.txt").write_text(setup + "\n") if not (self.dir / "SETUP.txt").exists() else None
+        self._data: dict[str, np.ndarray] = {}
+        self._pending: dict[str, np.ndarray] = {}
+        self._load()
+
+    def _load(self) -> None:
+        for f in sorted(self.dir.glob("chunk-*.npz")):
+            try:
+                with np.load(f) as z:
+                    keys, probs = z["keys"], z["probs"]
+            except (OSError, ValueError, KeyError):
+                continue  # unreadable chunk (e.g. foreign file): ignore, it will be recomputed
+            for k, p in zip(keys.tolist(), probs, strict=True):
+                self._data[k] = p.astype(np.float32)
+
+    def __len__(self) -> int:
+        return len(self._data)
+
+    def get(self, prompt: str) -> np.ndarray | None:
+        return self._data.get(prompt_key(prompt))
+
+    def put(self, prompt: str, probs: np.ndarray) -> None:
+        k = prompt_key(prompt)
+        row = np.asarray(probs, dtype=np.float32)
+        self._data[k] = row
+        self._pending[k] = row
+
+    def flush(self) -> None:
+        """Write the entries added since the last flush as one new chunk file."""
+        if not self._pending:
+            return
+        keys = np.array(list(self._pending), dtype="U32")
+        probs = np.stack(list(self._pending.values())).astype(np.float32)  # (n, 6)
+        name = f"chunk-{os.getpid()}-{uuid.uuid4().hex[:12]}.npz"
+        with atomic_open(self.dir / name, "wb") as f:
+            np.savez(f, keys=keys, probs=probs)
+        self._pending.clear()

@@ -1,0 +1,114 @@
+"""Batched confidence scores g(· | ℓ) for many prompts (paper §2, eq. 1; input of Alg. 1 line 2).
+
+Prompts are tokenised once, sorted by length into batches (little padding), run in
+``torch.inference_mode`` through ``option_logits`` and turned into fp32 softmax probabilities over the
+six options. Under ``accelerate launch``/``torchrun`` each process scores every W-th batch of the same
+global batch plan and the rows are gathered, so every process returns the same (N, 6) array as one
+process would (each prompt meets the same batch either way).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from cofine.actions import NUM_ACTIONS
+from cofine.scoring.cache import ScoreCache
+from cofine.scoring.models import LoadedModel
+from cofine.scoring.options import check_lengths, encode_prompts, length_batches, option_logits, pad_batch
+from cofine.scoring.shard import Shard, gather_rows
+
+
+class Scorer:
+    """Scores prompts with a ``LoadedModel``; optional on-disk cache and process sharding."""
+
+    def __init__(
+        self,
+        loaded: LoadedModel,
+        batch_size: int = 16,
+        max_tokens_per_batch: int | None = 16384,
+        progress: bool = True,
+        cache_dir: str | None = None,
+        shard: Shard | None = None,
+        flush_every: int = 20,
+    ):
+        self.loaded = loaded
+        self.batch_size = batch_size
+        self.max_tokens = max_tokens_per_batch
+        self.progress = progress
+        self.shard = shard or Shard.single()
+        self.flush_every = flush_every
+        self.cache = ScoreCache(cache_dir, self.setup_key()) if cache_dir else None
+        tok = loaded.tokenizer
+        self.pad_id = tok.pad_token_id if tok.pad_token_id is not None else 0
+
+    def setup_key(self) -> str:
+        """Everything besides the prompt that changes a score (the cache key)."""
+        lm = self.loaded
+        return f"{lm.identity}|{lm.adapter_identity}|{lm.dtype_name}|{lm.answer_prefix!r}|{lm.device.type}"
+
+    def _run_batch(self, seqs: list[list[int]]) -> np.ndarray:
+        ids, mask = pad_batch(seqs, self.pad_id, self.loaded.device)  # (B, T), (B, T)
+        logits = option_logits(self.loaded.model, ids, mask, self.loaded.option_ids)  # (B, 6)
+        return torch.softmax(logits.float(), dim=-1).cpu().numpy()  # (B, 6)
+
+    def score_prompts(self, prompts: Sequence[str], labels: Sequence[str] | None = None) -> np.ndarray:
+        """g(a | ℓ) for each prompt: (N, 6) float32, rows sum to 1. ``labels`` name prompts in errors."""
+        n = len(prompts)
+        out = np.full((n, NUM_ACTIONS), np.nan, dtype=np.float32)  # (N, 6)
+        todo = list(range(n))
+        if self.cache is not None:
+            todo = []
+            for i, p in enumerate(prompts):
+                hit = self.cache.get(p)
+                if hit is None:
+                    todo.append(i)
+                else:
+                    out[i] = hit
+        seqs = encode_prompts(self.loaded.tokenizer, [prompts[i] for i in todo], self.loaded.answer_prefix)
+        lengths = [len(s) for s in seqs]
+        check_lengths(lengths, self.loaded.max_length, [labels[i] for i in todo] if labels else None)
+        batches = length_batches(lengths, self.batch_size, self.max_tokens)
+        mine = self.shard.take(batches)
+        done: dict[int, np.ndarray] = {}
+        bar = tqdm(
+            total=sum(len(b) for b in mine),
+            unit="prompt",
+            desc="scoring",
+            disable=not self.progress or not self.shard.is_main,
+            dynamic_ncols=True,
+        )
+        with torch.inference_mode(), bar:
+            for bi, batch in enumerate(mine, 1):
+                probs = self._run_batch([seqs[j] for j in batch])  # (B, 6)
+                for j, row in zip(batch, probs, strict=True):
+                    done[todo[j]] = row
+                    if self.cache is not None:
+                        self.cache.put(prompts[todo[j]], row)
+                if self.cache is not None and bi % self.flush_every == 0:
+                    self.cache.flush()
+                bar.update(len(batch))
+        if self.cache is not None:
+            self.cache.flush()
+        for i, row in gather_rows(done, self.shard).items():
+            out[i] = row
+        return out
+
+    def score_dataset(self, records: Sequence[Mapping], style: str = "paper") -> list[np.ndarray]:
+        """Per scenario, the (H_i, 6) table g(· | ℓ_i(t)) for t = 1..H_i, prompts from cofine.prompts."""
+        from cofine.prompts import scenario_prompts
+
+        prompts: list[str] = []
+        labels: list[str] = []
+        horizons: list[int] = []
+        for k, rec in enumerate(records):
+            ps = scenario_prompts(rec, style)
+            prompts.extend(ps)
+            labels.extend(f"scenario {rec.get('id', k)} step {t}" for t in range(len(ps)))
+            horizons.append(len(ps))
+        flat = self.score_prompts(prompts, labels)  # (sum H_i, 6)
+        bounds = np.cumsum([0, *horizons])
+        return [flat[a:b] for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
