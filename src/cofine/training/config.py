@@ -1,0 +1,195 @@
+"""``TrainConfig``: the resolved configuration of one fine-tuning run (Alg. 2, Appendix B defaults).
+
+Loaded with :func:`load_train_config` (defaults ← YAML ← dotted ``key=value`` overrides; unknown
+keys are errors). Two conveniences on top of ``cofine.config``: ``method.lambda`` is accepted as an
+alias of ``method.lam`` (``lambda`` is a Python keyword), and ``curriculum: null|off|false``
+means "no curriculum" (``curriculum.enabled = false``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+
+from cofine.config import _merge, apply_overrides, from_dict, to_dict
+from cofine.errors import CofineError
+
+FAMILIES = ("GoTo", "PickUp", "PickUpThenGoTo", "PutNext")
+
+
+@dataclass
+class ModelSection:
+    name: str | None = None  # None/"embedded" = Gemma 3 270M; "tiny[:SEED]"; HF id; local path
+    dtype: str = "auto"  # auto | bf16 | fp32 (compute dtype; adapter master weights stay fp32)
+    device: str | None = None  # None = auto
+
+
+@dataclass
+class DataSection:
+    train: str | None = None  # M_train JSONL (docs/contracts.md)
+    cal: str | None = None  # M_cal JSONL, used for δ (Alg. 1)
+    style: str = "paper"  # prompt style (cofine.prompts)
+
+
+@dataclass
+class LoraSection:
+    r: int = 16
+    alpha: int = 128  # peft lora_alpha ("LoRA scaling 128", Appendix B)
+    dropout: float = 0.0
+    targets: list[str] = field(default_factory=lambda: ["q_proj", "k_proj", "v_proj", "o_proj"])
+
+
+@dataclass
+class OptimSection:
+    lr: float = 5e-5
+    batch_size: int = 4  # global mini-batch |B| (split across data-parallel processes)
+    epochs: int = 30
+    steps_per_epoch: int | None = None  # mini-batches per epoch; None = one pass over the phase's pool
+    seed: int = 0
+    max_grad_norm: float | None = None  # None = no clipping (the paper does not clip)
+
+
+@dataclass
+class MethodSection:
+    name: str = "cofine"  # ua | cofine | ui
+    lam: float | None = None  # λ; None = 0.1 for cofine/ui, 0 for ua
+    psi: str = "hard"  # hard = 1(p_y ≥ δ) (Appendix B) | sigmoid = σ(T (p_y − δ))
+    temperature: float = 50.0  # T for psi=sigmoid
+    beta: float = 0.1  # ConfTr sharpness β (UI)
+
+
+@dataclass
+class ConformalSection:
+    alpha: float = 0.05  # 1 − α = 0.95
+    K: int = 10  # recompute δ every K epochs (Alg. 2 line 5)
+    batch_size: int = 16  # scorer batch size for M_cal
+
+
+@dataclass
+class CurriculumSection:
+    enabled: bool = True
+    start_epochs: list[int] = field(default_factory=lambda: [1, 6, 11, 21])
+    families: list[str] = field(default_factory=lambda: list(FAMILIES))
+    retain: list[int] = field(default_factory=lambda: [100, 100, 500, 1000])
+
+
+@dataclass
+class TrainConfig:
+    model: ModelSection = field(default_factory=ModelSection)
+    data: DataSection = field(default_factory=DataSection)
+    lora: LoraSection = field(default_factory=LoraSection)
+    optim: OptimSection = field(default_factory=OptimSection)
+    method: MethodSection = field(default_factory=MethodSection)
+    conformal: ConformalSection = field(default_factory=ConformalSection)
+    curriculum: CurriculumSection = field(default_factory=CurriculumSection)
+    progress: bool = True  # tqdm bar (not part of the run's identity)
+
+
+# keys that may differ between a run and its --resume
+VOLATILE_KEYS = ("progress",)
+
+
+def _normalise(data: dict) -> dict:
+    cur = data.get("curriculum", {})
+    if cur is None or cur is False or (isinstance(cur, str) and cur.lower() in ("off", "none", "null", "false")):
+        data["curriculum"] = {"enabled": False}
+    method = data.get("method")
+    if isinstance(method, dict) and "lambda" in method:
+        if "lam" in method and method["lam"] != method["lambda"]:
+            raise CofineError("config gives both method.lambda and method.lam; keep one")
+        method["lam"] = method.pop("lambda")
+    return data
+
+
+def load_train_config(path: str | Path | None = None, overrides: list[str] | None = None) -> TrainConfig:
+    """Defaults ← YAML ``path`` ← ``overrides`` (``a.b=value``), validated (see :func:`validate`)."""
+    data: dict = {}
+    if path is not None:
+        p = Path(path)
+        if not p.is_file():
+            raise CofineError(f"config file {p} does not exist; give a YAML file (see configs/train/)")
+        try:
+            data = yaml.safe_load(p.read_text()) or {}
+        except yaml.YAMLError as e:
+            raise CofineError(f"config file {p} is not valid YAML: {e}") from None
+        if not isinstance(data, dict):
+            raise CofineError(f"config file {p} must hold a mapping at the top level")
+    _normalise(data)
+    apply_overrides(data, [_alias_override(o) for o in overrides or []])
+    _normalise(data)
+    _coerce_floats(data, TrainConfig)
+    cfg = from_dict(TrainConfig, _merge(to_dict(TrainConfig()), data))
+    return validate(cfg)
+
+
+def _coerce_floats(data: dict, cls: type) -> None:
+    """YAML 1.1 reads ``1e-4`` (no dot) as a string: turn such strings into floats for float keys."""
+    hints = typing.get_type_hints(cls)
+    for key, value in data.items():
+        tp = hints.get(key)
+        if tp is None:
+            continue
+        if dataclasses.is_dataclass(tp) and isinstance(value, dict):
+            _coerce_floats(value, tp)
+        elif float in typing.get_args(tp) + (tp,) and isinstance(value, str):
+            try:
+                data[key] = float(value)
+            except ValueError:
+                pass
+
+
+def _alias_override(ov: str) -> str:
+    return "method.lam=" + ov.split("=", 1)[1] if ov.startswith("method.lambda=") else ov
+
+
+def validate(cfg: TrainConfig) -> TrainConfig:
+    """Check values the type system cannot (ranges, names) and resolve λ; returns ``cfg``."""
+    from cofine.training.losses import METHODS, PSI_KINDS, _check_lambda
+
+    m = cfg.method
+    if m.name not in METHODS:
+        raise CofineError(f"method.name {m.name!r} is unknown; choose one of {', '.join(METHODS)}")
+    if m.lam is not None:
+        _check_lambda(m.lam)
+    if m.name == "ua" and m.lam not in (None, 0.0):
+        raise CofineError(f"method ua is the λ = 0 baseline, got lambda {m.lam}; drop --lambda or use --method cofine")
+    m.lam = (0.0 if m.name == "ua" else 0.1) if m.lam is None else float(m.lam)
+    if m.psi not in PSI_KINDS:
+        raise CofineError(f"method.psi must be one of {', '.join(PSI_KINDS)}, got {m.psi!r}")
+    if cfg.conformal.K <= 0:
+        raise CofineError(f"conformal.K (recalibrate δ every K epochs) must be >= 1, got {cfg.conformal.K}")
+    if not 0.0 < cfg.conformal.alpha < 1.0:
+        raise CofineError(f"conformal.alpha must be in (0, 1), got {cfg.conformal.alpha}; e.g. 0.05 for 95% coverage")
+    o = cfg.optim
+    for key, val in (("optim.lr", o.lr), ("optim.batch_size", o.batch_size), ("optim.epochs", o.epochs)):
+        if not val > 0:
+            raise CofineError(f"{key} must be > 0, got {val}")
+    if o.steps_per_epoch is not None and o.steps_per_epoch <= 0:
+        raise CofineError(f"optim.steps_per_epoch must be >= 1 or null (one pass), got {o.steps_per_epoch}")
+    if cfg.lora.r <= 0 or not cfg.lora.targets:
+        raise CofineError("lora.r must be >= 1 and lora.targets must name at least one module")
+    if cfg.model.dtype not in ("auto", "bf16", "fp32"):
+        raise CofineError(f"model.dtype must be auto, bf16 or fp32, got {cfg.model.dtype!r}")
+    from cofine.training.curriculum import check_schedule
+
+    check_schedule(cfg.curriculum)
+    return cfg
+
+
+def diff_keys(a: dict, b: dict, prefix: str = "") -> list[str]:
+    """Dotted keys whose values differ between two config dicts (volatile keys ignored)."""
+    out = []
+    for k in sorted(set(a) | set(b)):
+        key = f"{prefix}{k}"
+        if key in VOLATILE_KEYS:
+            continue
+        va, vb = a.get(k), b.get(k)
+        if isinstance(va, dict) and isinstance(vb, dict):
+            out += diff_keys(va, vb, key + ".")
+        elif va != vb:
+            out.append(key)
+    return out

@@ -1,0 +1,124 @@
+"""Step-level training pairs (ℓᵢ(t), τᵢ(t)) from M_train and seeded random mini-batches (Alg. 2 line 4).
+
+Every step t of every scenario i becomes one pair; prompts come from ``cofine.prompts.scenario_prompts``
+and are tokenised once (the scorer's ``encode_prompts``, answer prefix included) and kept in memory.
+Mini-batches are drawn across scenarios and steps; the order of epoch e is a function of (seed, e)
+only, so a resumed run sees exactly the batches an uninterrupted one would.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from cofine.actions import NUM_ACTIONS
+from cofine.errors import CofineError
+from cofine.io import read_jsonl
+
+
+def check_records(records: Sequence[dict], source: str) -> None:
+    """Every record needs an id and ≥ 1 action, each an integer in 0..5, else CofineError naming it."""
+    if not records:
+        raise CofineError(f"{source} holds no scenarios; generate one with `cofine data generate`")
+    for line, rec in enumerate(records, 1):
+        sid = rec.get("id", f"line {line}")
+        acts = rec.get("actions")
+        if not isinstance(acts, list) or not acts:
+            raise CofineError(f"{source}: scenario {sid} has no actions list; regenerate the dataset")
+        for t, a in enumerate(acts):
+            if isinstance(a, bool) or not isinstance(a, int) or not 0 <= a < NUM_ACTIONS:
+                raise CofineError(
+                    f"{source}: scenario {sid} has action {a!r} at step {t}, outside the six options "
+                    f"0..{NUM_ACTIONS - 1}; fix or regenerate the dataset with `cofine data generate`"
+                )
+
+
+def load_records(path: str | Path | None, key: str) -> list[dict]:
+    """Read and check a scenario dataset named by config key ``key`` (data.train / data.cal)."""
+    if path is None:
+        raise CofineError(f"no {key} dataset given; pass --{key.split('.')[-1]} FILE.jsonl or set {key}")
+    records = read_jsonl(path)
+    check_records(records, str(path))
+    return records
+
+
+@dataclass
+class StepPairs:
+    """All step pairs of a dataset: N token sequences and their expert actions."""
+
+    input_ids: list[list[int]]  # N sequences, answer prefix included, no padding
+    targets: np.ndarray  # (N,) int64, τᵢ(t)
+    families: list[str]  # (N,) mission family of each pair
+    scenario: np.ndarray  # (N,) index of the scenario in the dataset
+    step: np.ndarray  # (N,) t
+
+    def __len__(self) -> int:
+        return len(self.input_ids)
+
+
+def build_pairs(
+    records: Sequence[dict], style: str, encode: Callable[[list[str]], list[list[int]]]
+) -> StepPairs:
+    """One pair per (scenario, step); ``encode`` maps prompts to token ids (scorer's tokenisation)."""
+    from cofine.prompts import scenario_prompts
+
+    prompts: list[str] = []
+    targets: list[int] = []
+    families: list[str] = []
+    scen: list[int] = []
+    steps: list[int] = []
+    for i, rec in enumerate(records):
+        ps = scenario_prompts(rec, style)
+        if len(ps) != len(rec["actions"]):
+            raise CofineError(f"scenario {rec.get('id', i)}: {len(ps)} prompts for {len(rec['actions'])} actions")
+        prompts += ps
+        targets += rec["actions"]
+        families += [rec.get("family", "unknown")] * len(ps)
+        scen += [i] * len(ps)
+        steps += list(range(len(ps)))
+    return StepPairs(
+        input_ids=encode(prompts),
+        targets=np.asarray(targets, dtype=np.int64),
+        families=families,
+        scenario=np.asarray(scen, dtype=np.int64),
+        step=np.asarray(steps, dtype=np.int64),
+    )
+
+
+def steps_in_epoch(pool_size: int, batch_size: int, steps_per_epoch: int | None) -> int:
+    """Mini-batches in an epoch: ``steps_per_epoch`` or one pass (⌊pool / B⌋, at least 1)."""
+    return steps_per_epoch if steps_per_epoch is not None else max(1, pool_size // batch_size)
+
+
+def epoch_batches(pool: np.ndarray, n_steps: int, batch_size: int, seed: int, epoch: int) -> np.ndarray:
+    """(n_steps, B) pair indices for ``epoch``: successive random permutations of ``pool``.
+
+    Sampling is without replacement within each pass over the pool; the generator is seeded by
+    (seed, epoch) so any epoch can be reproduced on its own (resume, every DDP rank alike).
+    """
+    rng = np.random.default_rng([seed, epoch])
+    need = n_steps * batch_size
+    chunks, have = [], 0
+    while have < need:
+        chunks.append(rng.permutation(pool))
+        have += len(pool)
+    return np.concatenate(chunks)[:need].reshape(n_steps, batch_size)  # (S, B)
+
+
+def collate(
+    pairs: StepPairs, idx: np.ndarray, pad_id: int, device: torch.device | str = "cpu"
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Right-padded batch: input_ids (B, T), attention_mask (B, T), targets (B,)."""
+    seqs = [pairs.input_ids[i] for i in idx]
+    width = max(len(s) for s in seqs)
+    ids = torch.full((len(seqs), width), pad_id, dtype=torch.long)  # (B, T)
+    mask = torch.zeros((len(seqs), width), dtype=torch.long)  # (B, T)
+    for r, s in enumerate(seqs):
+        ids[r, : len(s)] = torch.tensor(s, dtype=torch.long)
+        mask[r, : len(s)] = 1
+    targets = torch.as_tensor(pairs.targets[idx], dtype=torch.long)  # (B,)
+    return ids.to(device), mask.to(device), targets.to(device)

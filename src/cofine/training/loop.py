@@ -1,0 +1,301 @@
+"""Algorithm 2 (CoFineLLM): LoRA fine-tuning with δ from Algorithm 1 recomputed every K epochs.
+
+``train(cfg, out_dir)`` runs UA, CoFine or UI (they differ only in the loss, §4.1 "Baselines") with
+the same loop: seeded random mini-batches of step pairs from the curriculum's current pool, Adam on
+the fp32 LoRA weights, δ = ComputeConformalThreshold(g, M_cal, 1 − α) at epochs 1, K+1, 2K+1, ...
+One process or data-parallel under ``accelerate launch`` (DDP): every rank takes its slice of the
+same global mini-batch, so the result does not depend on the number of processes.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+import shutil
+import time
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from cofine.config import to_dict
+from cofine.errors import CofineError
+from cofine.io import atomic_write_json, sha256_file, versions, write_jsonl
+from cofine.training import checkpoint as ckpt
+from cofine.training.config import TrainConfig, validate
+from cofine.training.curriculum import build_pools, make_phases, phase_at, unscheduled_families
+from cofine.training.data import build_pairs, collate, epoch_batches, load_records, steps_in_epoch
+from cofine.training.lora import OptionHead, add_lora, autocast, load_trainable_state, trainable_state
+from cofine.training.losses import make_loss
+
+TERM_KEYS = ("loss", "ce", "cp", "ui", "in_set", "set_size", "singleton", "acc")
+CAL_KEYS = ("top1_step_accuracy", "set_size", "help_rate", "coverage", "verification_rate", "empty_step_rate")
+
+
+def _accelerator(cfg: TrainConfig):
+    from accelerate import Accelerator
+
+    return Accelerator(cpu=cfg.model.device == "cpu")
+
+
+def _load(cfg: TrainConfig, device: str):
+    from cofine.scoring import load_model
+
+    dtype = None if cfg.model.dtype == "auto" else cfg.model.dtype
+    return load_model(cfg.model.name, device=cfg.model.device or device, dtype=dtype)
+
+
+def _encode(loaded):
+    from cofine.scoring import check_lengths, encode_prompts
+
+    def encode(prompts: list[str]) -> list[list[int]]:
+        ids = encode_prompts(loaded.tokenizer, prompts, loaded.answer_prefix)
+        check_lengths([len(s) for s in ids], loaded.max_length, source="training prompt")
+        return ids
+
+    return encode
+
+
+def calibrate_delta(loaded, records: list[dict], cfg: TrainConfig, accel) -> tuple[Any, dict]:
+    """Algorithm 1 on M_cal with the current parameters (eval mode); batches sharded over the ranks.
+
+    The scorer's batch plan does not depend on the number of processes, so δ does not either.
+    """
+    from cofine.conformal import FullSetsWarning, calibrate, evaluate_sets
+    from cofine.scoring import Scorer, Shard
+
+    was_training = loaded.model.training
+    loaded.model.eval()
+    shard = Shard(accel.process_index, accel.num_processes)
+    probs = Scorer(loaded, batch_size=cfg.conformal.batch_size, progress=False, shard=shard).score_dataset(
+        records, cfg.data.style
+    )
+    loaded.model.train(was_training)
+    actions = [np.asarray(r["actions"]) for r in records]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FullSetsWarning)
+        cal = calibrate(probs, actions, cfg.conformal.alpha)
+    metrics = evaluate_sets(probs, actions, cal.delta)
+    return cal, {k: metrics[k] for k in CAL_KEYS}
+
+
+def _check_finite(loss: torch.Tensor, accel, epoch: int, step: int, run_dir: Path, last: int) -> None:
+    bad = (~torch.isfinite(loss.detach())).float()
+    if accel.num_processes > 1:
+        bad = accel.reduce(bad, reduction="sum")
+    if bad.item() > 0:
+        kept = f"the last good checkpoint (epoch {last}) is kept in {run_dir / ckpt.CKPT_DIR}" if last else "no checkpoint was written yet"
+        raise CofineError(
+            f"training loss became NaN/inf at epoch {epoch}, step {step}; {kept}; lower optim.lr or set "
+            "optim.max_grad_norm, then start a new run (or --resume after fixing the data)"
+        )
+
+
+def _run_epoch(head, optimizer, loss_fn, pairs, batches, delta, accel, loaded, cfg, bar, epoch, run_dir, last):
+    """One epoch of Alg. 2 lines 4-8 over ``batches`` (S, B); returns mean loss terms."""
+    rank, world = accel.process_index, accel.num_processes
+    b = batches.shape[1] // world
+    sums = torch.zeros(len(TERM_KEYS), dtype=torch.float64)
+    pad = loaded.tokenizer.pad_token_id or 0
+    head.train()
+    for step, gidx in enumerate(batches, 1):
+        ids, mask, y = collate(pairs, gidx[rank * b : (rank + 1) * b], pad, accel.device)
+        with autocast(accel.device, loaded.dtype):
+            logits = head(ids, mask)  # (b, 6)
+        loss, terms = loss_fn(logits, y, delta)
+        _check_finite(loss, accel, epoch, step, run_dir, last)
+        accel.backward(loss)
+        if cfg.optim.max_grad_norm:
+            accel.clip_grad_norm_(head.parameters(), cfg.optim.max_grad_norm)
+        optimizer.step()
+        optimizer.zero_grad(set_to_none=True)
+        terms = {"loss": loss.detach(), **terms}
+        sums += torch.tensor([float(terms.get(k, math.nan)) for k in TERM_KEYS], dtype=torch.float64)
+        if bar is not None:
+            bar.update(batches.shape[1])
+            bar.set_postfix(loss=f"{terms['loss'].item():.3f}", delta=f"{delta:.3f}", refresh=False)
+    means = sums / len(batches)
+    if world > 1:
+        means = accel.reduce(means.to(accel.device), reduction="mean").cpu()
+    return {k: float(v) for k, v in zip(TERM_KEYS, means.tolist(), strict=True) if not math.isnan(v)}
+
+
+def _save_adapter(run_dir: Path, model, meta: dict) -> None:
+    """Final peft adapter + cofine_adapter.json, written to a temp folder and renamed into place."""
+    final = run_dir / "adapter"
+    tmp = run_dir / ".adapter.tmp"
+    shutil.rmtree(tmp, ignore_errors=True)
+    model.save_pretrained(str(tmp))
+    atomic_write_json(tmp / "cofine_adapter.json", meta)
+    shutil.rmtree(final, ignore_errors=True)
+    tmp.rename(final)
+
+
+def _calibration_record(cal, cal_metrics: dict, loaded, cfg: TrainConfig, adapter_identity: str | None) -> dict:
+    """calibration.json in the CALIB.json format of docs/contracts.md (kind "cofine-calibration")."""
+    return {
+        "kind": "cofine-calibration",
+        "schema": 1,
+        **cal.to_dict(),
+        "coverage_target": 1.0 - cal.alpha,
+        "empty_warning": None if not cal.full_sets else f"k={cal.k} > D={cal.n}: delta = 0, full sets",
+        "model": loaded.identity,
+        "adapter": adapter_identity,
+        "prompt_style": cfg.data.style,
+        "dataset": cfg.data.cal,
+        "dataset_sha256": sha256_file(cfg.data.cal),
+        "scores": None,
+        "scores_sha256": None,
+        "cal_metrics": cal_metrics,
+        "versions": versions(),
+    }
+
+
+def train(
+    cfg: TrainConfig, out_dir: str | Path, resume: bool = False, overwrite: bool = False, stop_after: int | None = None
+) -> Path:
+    """Run Algorithm 2 into ``out_dir`` and return it; see docs/training.md for the run layout.
+
+    ``resume`` continues from the last checkpoint (a finished run is returned as is); ``overwrite``
+    replaces an existing run; ``stop_after`` stops cleanly after that epoch's checkpoint (time-boxed
+    jobs, tests) so that a later ``resume`` finishes the run.
+    """
+    cfg = validate(copy.deepcopy(cfg))
+    run_dir = Path(out_dir)
+    accel = _accelerator(cfg)
+    main = accel.is_main_process
+    cfg_dict = to_dict(cfg)
+    # validate every input before touching the run directory
+    train_records = load_records(cfg.data.train, "data.train")
+    cal_records = load_records(cfg.data.cal, "data.cal")
+    from cofine.prompts import check_style
+
+    check_style(cfg.data.style)
+    if resume and ckpt.is_complete(run_dir):
+        ckpt.prepare_run_dir(run_dir, cfg_dict, {}, resume=True, overwrite=False)
+        return run_dir
+    loaded = _load(cfg, str(accel.device))
+    meta = {
+        "base_model": loaded.identity,
+        "train_sha256": sha256_file(cfg.data.train),
+        "cal_sha256": sha256_file(cfg.data.cal),
+    }
+    _main_only(accel, lambda: _open_run_dir(run_dir, cfg_dict, meta, resume, overwrite))
+    ckpt.seed_everything(cfg.optim.seed)
+    model = add_lora(loaded.model, cfg.lora.r, cfg.lora.alpha, cfg.lora.dropout, cfg.lora.targets, cfg.optim.seed)
+    loaded = dataclasses.replace(loaded, model=model)
+    pairs = build_pairs(train_records, cfg.data.style, _encode(loaded))
+    phases = make_phases(cfg.curriculum)
+    pools = build_pools(phases, pairs.families, cfg.optim.seed, source=str(cfg.data.train))
+    if main and (extra := unscheduled_families(phases, pairs.families)):
+        print(f"cofine train: note: families {extra} in {cfg.data.train} are in no curriculum phase; not trained")
+    b_global, world = cfg.optim.batch_size, accel.num_processes
+    if b_global % world:
+        raise CofineError(f"optim.batch_size {b_global} is not divisible by the {world} processes; pick a multiple")
+    loss_fn = make_loss(cfg.method.name, cfg.method.lam, cfg.method.psi, cfg.method.temperature, cfg.method.beta)
+    optimizer = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=cfg.optim.lr)
+    start, delta, log = 0, None, []
+    saved = ckpt.load_checkpoint(run_dir) if resume else None
+    accel.wait_for_everyone()
+    if saved is not None:
+        load_trainable_state(model, saved["trainable"], str(run_dir / ckpt.CKPT_DIR))
+        optimizer.load_state_dict(saved["optimizer"])
+        ckpt.set_rng_state(saved["state"]["rng"], saved["torch_rng"])
+        start, delta, log = saved["state"]["epoch"], saved["state"]["delta"], saved["state"]["log"]
+    head = OptionHead(model, loaded.option_ids)
+    head, optimizer = accel.prepare(head, optimizer)
+    n_steps = {
+        e: steps_in_epoch(len(pools[phase_at(phases, e).index]), b_global, cfg.optim.steps_per_epoch)
+        for e in range(1, cfg.optim.epochs + 1)
+    }
+    bar = None
+    if main and cfg.progress:
+        from tqdm import tqdm
+
+        total = sum(n_steps.values()) * b_global
+        done = sum(n_steps[e] for e in range(1, start + 1)) * b_global
+        bar = tqdm(total=total, initial=done, unit="ex", desc=f"train {cfg.method.name}", dynamic_ncols=True)
+    for epoch in range(start + 1, cfg.optim.epochs + 1):
+        t0 = time.perf_counter()
+        phase = phase_at(phases, epoch)
+        rec: dict[str, Any] = {"epoch": epoch, "phase": phase.index + 1, "family": phase.family}
+        if delta is None or (epoch - 1) % cfg.conformal.K == 0:
+            cal, rec["cal"] = calibrate_delta(loaded, cal_records, cfg, accel)
+            delta = cal.delta
+        pool = pools[phase.index]
+        batches = epoch_batches(pool, n_steps[epoch], b_global, cfg.optim.seed, epoch)  # (S, B)
+        terms = _run_epoch(head, optimizer, loss_fn, pairs, batches, delta, accel, loaded, cfg, bar, epoch, run_dir, start)
+        secs = time.perf_counter() - t0
+        rec.update(delta=delta, pool=len(pool), steps=len(batches), examples=batches.size, seconds=round(secs, 3))
+        rec.update(terms)
+        rec["train_acc"] = rec.pop("acc")
+        rec["examples_per_s"] = round(batches.size / secs, 3)
+        log.append(rec)
+        if main:
+            state = {"delta": delta, "log": log}
+            ckpt.save_checkpoint(run_dir, epoch, trainable_state(model), optimizer.state_dict(), state)
+            write_jsonl(run_dir / "log.jsonl", log)
+            _plot(log, run_dir, cfg)
+        start = epoch
+        accel.wait_for_everyone()
+        if stop_after is not None and epoch >= stop_after and epoch < cfg.optim.epochs:
+            if bar is not None:
+                bar.close()
+            return run_dir
+    if bar is not None:
+        bar.close()
+    final, final_metrics = calibrate_delta(loaded, cal_records, cfg, accel)
+    if main:
+        _finish(run_dir, model, loaded, cfg, final, final_metrics, log)
+    accel.wait_for_everyone()
+    return run_dir
+
+
+def _main_only(accel, fn) -> None:
+    """Run ``fn`` on the main process; a CofineError there is raised on every rank (no DDP hang)."""
+    from accelerate.utils import broadcast_object_list
+
+    msg = None
+    if accel.is_main_process:
+        try:
+            fn()
+        except CofineError as e:
+            msg = str(e)
+    if accel.num_processes > 1:
+        msg = broadcast_object_list([msg])[0]
+    if msg:
+        raise CofineError(msg)
+
+
+def _open_run_dir(run_dir: Path, cfg_dict: dict, meta: dict, resume: bool, overwrite: bool) -> None:
+    ckpt.prepare_run_dir(run_dir, cfg_dict, meta, resume, overwrite)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    ckpt.write_run_files(run_dir, cfg_dict, meta)
+
+
+def _plot(log: list[dict], run_dir: Path, cfg: TrainConfig) -> None:
+    from cofine.training.plots import plot_curves
+
+    plot_curves(log, run_dir / "curves.png", title=f"{cfg.method.name} λ={cfg.method.lam:g}")
+
+
+def _finish(run_dir: Path, model, loaded, cfg: TrainConfig, final, final_metrics: dict, log: list[dict]) -> None:
+    """Write the final adapter and calibration.json (both present = the run is complete)."""
+    from cofine.scoring.models import adapter_identity
+
+    meta = {
+        "base_model": loaded.identity,
+        "delta": final.delta,
+        "alpha": cfg.conformal.alpha,
+        "method": cfg.method.name,
+        "lambda": cfg.method.lam,
+        "epochs": len(log),
+        "calibration": final.to_dict(),
+        "run_config": to_dict(cfg),
+    }
+    _save_adapter(run_dir, model, meta)
+    record = _calibration_record(final, final_metrics, loaded, cfg, adapter_identity(run_dir / "adapter"))
+    atomic_write_json(run_dir / "calibration.json", record)

@@ -1,0 +1,82 @@
+"""LoRA adapters on a frozen base (§4.1 "Models and Training Setup", Appendix B: r = 16, scaling 128).
+
+The base weights keep the dtype the scoring layer loaded them in (bf16 on bf16-capable CPUs/GPUs,
+else fp32) and are frozen; the adapter weights are fp32 master weights. The forward pass runs under
+bf16 autocast when the base is bf16 (see :func:`autocast`), so the adapter matmuls run in bf16 too
+while Adam updates fp32 values.
+"""
+
+from __future__ import annotations
+
+import contextlib
+
+import torch
+from torch import nn
+
+from cofine.errors import CofineError
+
+
+def add_lora(model: nn.Module, r: int, alpha: int, dropout: float, targets: list[str], seed: int) -> nn.Module:
+    """Wrap ``model`` with peft LoRA on ``targets``; only the adapter is trainable (fp32)."""
+    from peft import LoraConfig, get_peft_model
+
+    names = {n.rsplit(".", 1)[-1] for n, _ in model.named_modules()}
+    missing = [t for t in targets if t not in names]
+    if missing:
+        raise CofineError(
+            f"lora.targets {missing} are not modules of this model; pick among e.g. "
+            f"{', '.join(sorted(n for n in names if n.endswith('_proj')))}"
+        )
+    for p in model.parameters():
+        p.requires_grad_(False)
+    torch.manual_seed(seed)  # LoRA A is initialised randomly: same seed → same initial adapter
+    cfg = LoraConfig(
+        r=r, lora_alpha=alpha, lora_dropout=dropout, target_modules=list(targets), bias="none", task_type="CAUSAL_LM"
+    )
+    peft_model = get_peft_model(model, cfg)
+    for p in trainable_parameters(peft_model):
+        p.data = p.data.float()
+    return peft_model
+
+
+def trainable_parameters(model: nn.Module) -> list[nn.Parameter]:
+    return [p for p in model.parameters() if p.requires_grad]
+
+
+def trainable_state(model: nn.Module) -> dict[str, torch.Tensor]:
+    """Copies of the trainable (adapter) tensors by parameter name."""
+    return {n: p.detach().cpu().clone() for n, p in model.named_parameters() if p.requires_grad}
+
+
+def load_trainable_state(model: nn.Module, state: dict[str, torch.Tensor], source: str) -> None:
+    params = {n: p for n, p in model.named_parameters() if p.requires_grad}
+    if set(params) != set(state):
+        raise CofineError(f"checkpoint {source} does not match this model's LoRA layout; start a new run (--overwrite)")
+    with torch.no_grad():
+        for n, p in params.items():
+            p.copy_(state[n].to(p.device, p.dtype))
+
+
+def autocast(device: torch.device, dtype: torch.dtype) -> contextlib.AbstractContextManager:
+    """bf16 autocast when the base runs in bf16, else a no-op (fp32 everywhere)."""
+    if dtype == torch.bfloat16:
+        return torch.autocast(device_type=device.type, dtype=torch.bfloat16)
+    return contextlib.nullcontext()
+
+
+class OptionHead(nn.Module):
+    """``forward(input_ids, attention_mask) -> (B, 6)`` option logits; the module DDP wraps.
+
+    Calling ``option_logits`` through this module (rather than on submodules of the model) keeps
+    DistributedDataParallel's gradient hooks in the path.
+    """
+
+    def __init__(self, model: nn.Module, option_ids: torch.Tensor):
+        super().__init__()
+        self.model = model
+        self.register_buffer("option_ids", option_ids.clone(), persistent=False)
+
+    def forward(self, input_ids: torch.Tensor, attention_mask: torch.Tensor) -> torch.Tensor:
+        from cofine.scoring import option_logits
+
+        return option_logits(self.model, input_ids, attention_mask, self.option_ids)  # (B, 6)
