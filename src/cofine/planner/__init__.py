@@ -1,1 +1,23 @@
+"""The conformal help-asking planner in closed loop (paper §2), its robot interface and rendering."""
 
+from cofine.planner.helpers import BotExpert, Helper, HelpRequest, OracleHelper, TerminalHelper
+from cofine.planner.loop import HALT_REASONS, Episode, StepRecord, run_episode, run_episodes, summarize
+from cofine.planner.robot import Observation, Robot, SimRobot, StepResult
+
+__all__ = [
+    "HALT_REASONS",
+    "BotExpert",
+    "Episode",
+    "HelpRequest",
+    "Helper",
+    "Observation",
+    "OracleHelper",
+    "Robot",
+    "SimRobot",
+    "StepRecord",
+    "StepResult",
+    "TerminalHelper",
+    "run_episode",
+    "run_episodes",
+    "summarize",
+]

@@ -1,0 +1,203 @@
+"""`cofine plan`: the conformal help-asking planner in the simulator, with a person or an oracle helping."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from cofine.errors import CofineError
+from cofine.io import atomic_write_json, sha256_file, versions
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "plan",
+        help="run the conformal planner in closed loop on scenarios (asks for help when |C(t)| > 1)",
+        description="Each step: score the prompt, form C(t) = {a : g(a|l(t)) >= delta} with delta from "
+        "CALIB.json, execute a singleton, otherwise ask the helper (the terminal, or --oracle: the "
+        "BabyAIBot expert); an empty set or 'none' halts the robot.",
+    )
+    p.add_argument("--calibration", required=True, metavar="CALIB.json", help="from `cofine calibrate`")
+    src = p.add_argument_group("scenarios")
+    src.add_argument("--distribution", default="babyai", help="babyai (D) or minicity (D') (default babyai)")
+    src.add_argument(
+        "--family", help="restrict to one mission family (GoTo, PickUp, PickUpThenGoTo, PutNext)"
+    )
+    src.add_argument(
+        "--seed", type=int, default=0, help="first scenario seed (default 0); --n runs seed..seed+n-1"
+    )
+    src.add_argument(
+        "--dataset", metavar="FILE", help="run the scenarios of a dataset file instead (env_id + seed)"
+    )
+    src.add_argument("--n", type=int, default=None, help="number of scenarios (default 1; all of --dataset)")
+    p.add_argument(
+        "--model", default=None, help="model (default: the embedded Gemma 3 270M; 'tiny' for tests)"
+    )
+    p.add_argument("--adapter", default=None, metavar="DIR", help="LoRA adapter from `cofine train`")
+    p.add_argument("--style", default=None, help="prompt style (default: the calibration's, else paper)")
+    p.add_argument(
+        "--oracle", action="store_true", help="the expert answers help requests (no person needed)"
+    )
+    p.add_argument("--max-steps", type=int, default=64, help="step cap per episode (default 64)")
+    p.add_argument("--gif", metavar="PATH", help="write a GIF of the episode (several: PATH-<seed>.gif)")
+    p.add_argument("--frames", metavar="DIR", help="write PNG frames of the episode (several: DIR/<seed>/)")
+    p.add_argument("--out", metavar="RESULT.json", help="write episodes and summary as JSON (resumable)")
+    p.add_argument("--overwrite", action="store_true", help="replace --out (and restart its progress file)")
+    p.add_argument("--allow-mismatch", action="store_true", help="allow a calibration made for another model")
+    p.add_argument("--batch-episodes", type=int, default=8, help="episodes run in lockstep with --oracle")
+    p.add_argument("--batch-size", type=int, default=16, help="scoring batch size")
+    p.add_argument("--device", default=None, help="cpu, cuda, cuda:1 ... (default: auto)")
+    p.add_argument("--dtype", default=None, help="auto, bf16 or fp32 (default auto)")
+    p.add_argument("--verbose", action="store_true", help="print every step even with several scenarios")
+    p.set_defaults(func=run)
+
+
+def _scenarios(args: argparse.Namespace) -> list[tuple[str, int]]:
+    if args.n is not None and args.n < 1:
+        raise CofineError(f"--n {args.n} must be at least 1")
+    if args.dataset:
+        from cofine.io import read_jsonl
+
+        recs = read_jsonl(args.dataset)
+        if not recs:
+            raise CofineError(
+                f"dataset {args.dataset} has no scenarios; generate one with `cofine data generate`"
+            )
+        try:
+            scen = [(str(r["env_id"]), int(r["seed"])) for r in recs]
+        except (KeyError, TypeError, ValueError):
+            raise CofineError(f"dataset {args.dataset} lacks env_id/seed fields; regenerate it") from None
+        return scen[: args.n] if args.n else scen
+    from cofine.envs import env_id
+    from cofine.envs.dataset import check_families
+    from cofine.envs.objects import check_distribution
+
+    check_distribution(args.distribution)
+    if args.family:
+        check_families([args.family])
+    eid = env_id(args.distribution, args.family)
+    return [(eid, args.seed + i) for i in range(args.n or 1)]
+
+
+def _check_identity(rec: dict, loaded, style: str, calib: str, allow: bool) -> None:
+    diffs = []
+    if rec.get("model") != loaded.identity:
+        diffs.append(f"model {rec.get('model')!r} vs loaded {loaded.identity!r}")
+    if rec.get("adapter") != loaded.adapter_identity:
+        diffs.append(f"adapter {rec.get('adapter')!r} vs loaded {loaded.adapter_identity!r}")
+    if rec.get("prompt_style") not in (None, style):
+        diffs.append(f"prompt style {rec.get('prompt_style')!r} vs {style!r}")
+    if not diffs:
+        return
+    msg = f"calibration {calib} was made for another setup: {'; '.join(diffs)}"
+    if not allow:
+        raise CofineError(f"{msg}; pass the matching --model/--adapter/--style, or --allow-mismatch")
+    print(f"cofine: warning: {msg} (allowed by --allow-mismatch)", file=sys.stderr)
+
+
+def _writer(args: argparse.Namespace, many: bool):
+    from cofine.planner.render import save_gif, save_pngs
+
+    def write(ep) -> None:
+        if args.gif:
+            p = Path(args.gif)
+            path = p.with_name(f"{p.stem}-{ep.seed}{p.suffix or '.gif'}") if many else p
+            print(f"  gif -> {save_gif(ep, path)}")
+        if args.frames:
+            folder = Path(args.frames) / str(ep.seed) if many else Path(args.frames)
+            print(f"  {len(save_pngs(ep, folder))} frames -> {folder}")
+
+    return write
+
+
+def run(args: argparse.Namespace) -> int:
+    from cofine.conformal import read_calibration
+    from cofine.prompts import check_style
+
+    if args.max_steps < 1:
+        raise CofineError(f"--max-steps {args.max_steps} must be at least 1")
+    cal, rec = read_calibration(args.calibration)
+    style = args.style or rec.get("prompt_style") or "paper"
+    check_style(style)
+    out = Path(args.out) if args.out else None
+    if out is not None and out.exists() and not args.overwrite:
+        raise CofineError(f"{out} already exists; pass --overwrite to replace it or choose another --out")
+    scenarios = _scenarios(args)
+    from cofine.planner.batch import run_scenarios
+    from cofine.planner.helpers import TerminalHelper
+    from cofine.planner.loop import summarize
+    from cofine.scoring import Scorer, load_model
+
+    loaded = load_model(args.model, args.adapter, args.device, args.dtype)
+    _check_identity(rec, loaded, style, args.calibration, args.allow_mismatch)
+    scorer = Scorer(loaded, batch_size=args.batch_size, progress=False)
+    many = len(scenarios) > 1
+    verbose = args.verbose or not many
+    print(f"planner: {loaded.identity} adapter={loaded.adapter_identity} style={style} ", end="")
+    print(f"1-alpha={1 - cal.alpha:g} delta={cal.delta:.6g}; {len(scenarios)} scenario(s), helper: ", end="")
+    print("oracle (expert)" if args.oracle else "you, at the terminal")
+
+    def on_step(scen, step) -> None:
+        if verbose:
+            print(f"[{scen[0]} seed {scen[1]}] {step.describe()}", flush=True)
+
+    def on_episode(ep) -> None:
+        print(f"seed {ep.seed} {ep.family or ''}: {ep.outcome}, {len(ep.steps)} steps, {ep.n_help} helped")
+        print(f"  mission: {ep.mission}")
+        write(ep)
+
+    write = _writer(args, many)
+    run_key = {
+        "calibration_sha256": sha256_file(args.calibration),
+        "model": loaded.identity,
+        "adapter": loaded.adapter_identity,
+        "style": style,
+        "oracle": args.oracle,
+        "max_steps": args.max_steps,
+        "scenarios": [list(s) for s in scenarios],
+    }
+    progress = out.with_name(out.name + ".partial.jsonl") if out is not None else None
+    episodes = run_scenarios(
+        scenarios,
+        scorer.score_prompts,
+        cal.delta,
+        helper=None if args.oracle else TerminalHelper(),
+        oracle=args.oracle,
+        style=style,
+        max_steps=args.max_steps,
+        batch_episodes=args.batch_episodes if args.oracle else 1,
+        render=bool(args.gif or args.frames),
+        progress_path=progress,
+        run_key=run_key,
+        fresh=args.overwrite,
+        on_step=on_step,
+        on_episode=on_episode,
+    )
+    summary = summarize(episodes)
+    print(
+        f"\nclosed loop over {summary['n_episodes']} episode(s): success {100 * summary['success_rate']:.1f}%, "
+        f"help rate {100 * summary['help_rate']:.1f}% of {summary['n_steps']} steps, mean set size "
+        f"{summary['set_size']:.3f}, autonomous success {100 * summary['autonomous_success_rate']:.1f}%"
+    )
+    print(f"outcomes: {summary['outcomes']}")
+    if out is not None:
+        result = {
+            "kind": "cofine-plan",
+            "schema": 1,
+            "calibration": args.calibration,
+            **{
+                k: run_key[k]
+                for k in ("calibration_sha256", "model", "adapter", "style", "oracle", "max_steps")
+            },
+            "alpha": cal.alpha,
+            "delta": cal.delta,
+            "summary": summary,
+            "episodes": [e.to_dict() for e in episodes],
+            "versions": versions(),
+        }
+        atomic_write_json(out, result, overwrite=args.overwrite or not out.exists())
+        if progress is not None and progress.exists():
+            progress.unlink()
+        print(f"-> {out}")
+    return 0

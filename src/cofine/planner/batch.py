@@ -1,0 +1,114 @@
+"""Many closed-loop episodes, in lockstep chunks, resumable after a kill (a JSON Lines progress file)."""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+from cofine.errors import CofineError
+from cofine.io import atomic_open
+from cofine.planner.helpers import BotExpert, Helper, OracleHelper
+from cofine.planner.loop import Episode, ScoreFn, StepHook, StepRecord, run_episodes
+from cofine.planner.robot import SimRobot
+
+PARTIAL_KIND = "cofine-plan-partial"
+Scenario = tuple[str, int]  # (env_id, seed)
+
+
+def episode_from_dict(d: dict) -> Episode:
+    """Inverse of Episode.to_dict (without frames)."""
+    fields = ("t", "probs", "prediction_set", "decision", "action", "expert_action", "reason")
+    steps = [StepRecord(**{k: s.get(k) for k in fields}) for s in d.get("steps", [])]
+    return Episode(d.get("env_id"), d.get("seed"), d.get("mission", ""), d.get("family"), steps, d["outcome"])
+
+
+def _load_partial(path: Path, run_key: dict) -> list[dict]:
+    """Episodes already finished by an earlier run with the same ``run_key``; drops a torn last line."""
+    lines = path.read_text(encoding="utf-8").splitlines()
+    good: list[dict] = []
+    for line in lines:
+        try:
+            good.append(json.loads(line))
+        except json.JSONDecodeError:
+            break  # a line torn by a kill: everything after it is discarded
+    if not good or good[0].get("kind") != PARTIAL_KIND:
+        raise CofineError(f"{path} is not a cofine plan progress file; delete it or pass --overwrite")
+    if good[0].get("run") != run_key:
+        raise CofineError(
+            f"progress file {path} belongs to a different run (other calibration, model or scenarios); "
+            "delete it or pass --overwrite to start again"
+        )
+    with atomic_open(path, "w") as f:  # rewrite without a torn tail, so appends stay valid JSONL
+        f.write("".join(json.dumps(x) + "\n" for x in good))
+    return good[1:]
+
+
+def _append(path: Path, records: Sequence[dict]) -> None:
+    with open(path, "a", encoding="utf-8") as f:
+        for r in records:
+            f.write(json.dumps(r) + "\n")
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def run_scenarios(
+    scenarios: Sequence[Scenario],
+    score_fn: ScoreFn,
+    delta: float,
+    *,
+    helper: Helper | None = None,
+    oracle: bool = True,
+    style: str = "paper",
+    max_steps: int = 64,
+    batch_episodes: int = 8,
+    render: bool = False,
+    progress_path: str | Path | None = None,
+    run_key: dict | None = None,
+    fresh: bool = False,
+    on_step: Callable[[Scenario, StepRecord], None] | None = None,
+    on_episode: Callable[[Episode], None] | None = None,
+) -> list[Episode]:
+    """Closed-loop episodes on ``scenarios`` (in order), ``batch_episodes`` at a time in lockstep.
+
+    With ``oracle`` a BotExpert runs alongside each robot and OracleHelper answers; otherwise ``helper``
+    answers (e.g. TerminalHelper). With ``progress_path`` finished episodes are appended there and a
+    rerun with the same ``run_key`` skips them (``fresh=True`` starts over). Returns all episodes.
+    """
+    if not oracle and helper is None:
+        raise ValueError("give a helper, or oracle=True")
+    helper = OracleHelper() if oracle else helper
+    done: list[dict] = []
+    path = Path(progress_path) if progress_path else None
+    if path is not None:
+        if path.exists() and not fresh:
+            done = _load_partial(path, run_key or {})
+        else:
+            with atomic_open(path, "w") as f:
+                f.write(json.dumps({"kind": PARTIAL_KIND, "run": run_key or {}}) + "\n")
+    for d, (eid, seed) in zip(done, scenarios, strict=False):
+        if (d.get("env_id"), d.get("seed")) != (eid, seed):
+            raise CofineError(f"progress file {path} lists other scenarios; delete it or pass --overwrite")
+    episodes = [episode_from_dict(d) for d in done]
+    todo = list(scenarios[len(done) :])
+    for start in range(0, len(todo), max(1, batch_episodes)):
+        chunk = todo[start : start + max(1, batch_episodes)]
+        robots = [SimRobot(eid, seed, render=render) for eid, seed in chunk]
+        experts: list[BotExpert | None] = (
+            [BotExpert(r.env) for r in robots] if oracle else [None] * len(robots)
+        )
+        hook: StepHook | None = None
+        if on_step is not None:
+            hook = lambda i, rec, chunk=chunk: on_step(chunk[i], rec)  # noqa: E731
+        eps = run_episodes(robots, score_fn, delta, helper, style, max_steps, experts, hook)
+        for r in robots:
+            r.close()
+        if path is not None:
+            _append(path, [e.to_dict() for e in eps])
+        for e in eps:
+            if on_episode is not None:
+                on_episode(e)
+            e.frames = []  # rendered by on_episode; don't keep images of every episode
+        episodes.extend(eps)
+    return episodes
