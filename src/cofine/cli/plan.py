@@ -143,7 +143,8 @@ def run(args: argparse.Namespace) -> int:
             print(f"[{scen[0]} seed {scen[1]}] {step.describe()}", flush=True)
 
     def on_episode(ep) -> None:
-        print(f"seed {ep.seed} {ep.family or ''}: {ep.outcome}, {len(ep.steps)} steps, {ep.n_help} helped")
+        n = len(ep.steps)
+        print(f"seed {ep.seed} {ep.family or ''}: {ep.outcome}, {n} step{'s' * (n != 1)}, {ep.n_help} helped")
         print(f"  mission: {ep.mission}")
         write(ep)
 

@@ -1,0 +1,105 @@
+"""`cofine plan` end to end with the tiny random-weight model (real tokenizer) and the real simulator."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+import cofine.scoring
+from cofine.cli.main import main
+from cofine.planner import OracleHelper, SimRobot, run_episodes, summarize
+from cofine.planner.helpers import BotExpert
+from test_calibrate_cli import make_scores
+
+GOTO = "cofine/BabyAI-GoTo-v0"
+SHORT = (34, 41)  # seeds whose expert plans are 2 steps long: keeps the tiny-model runs quick
+
+
+@pytest.fixture(scope="module")
+def tiny_loaded():
+    return cofine.scoring.load_model("tiny")
+
+
+def _calib(tmp_path, n, model="tiny:0", alpha="0.05"):
+    scores = make_scores(tmp_path / f"cal-{n}.jsonl", n, model=model)
+    out = tmp_path / f"calib-{n}-{model.replace(':', '_')}.json"
+    assert main(["calibrate", str(scores), "--alpha", alpha, "--out", str(out)]) == 0
+    return out
+
+
+def test_tiny_model_in_closed_loop(tiny_loaded):
+    scorer = cofine.scoring.Scorer(tiny_loaded, progress=False)
+    robots = [SimRobot(GOTO, s) for s in SHORT]
+    eps = run_episodes(
+        robots, scorer.score_prompts, 0.0, OracleHelper(), experts=[BotExpert(r.env) for r in robots]
+    )
+    for ep in eps:
+        probs = np.array([s.probs for s in ep.steps])  # (H, 6)
+        assert np.allclose(probs.sum(axis=1), 1.0, atol=1e-3) and (probs >= 0).all()
+        assert ep.outcome == "success" and ep.n_help == len(ep.steps)  # δ = 0: full sets, oracle chooses
+    # δ above every score: empty sets, the robot halts at once
+    eps = run_episodes([SimRobot(GOTO, SHORT[0])], scorer.score_prompts, 1.01, OracleHelper())
+    assert eps[0].outcome == "empty_set" and summarize(eps)["empty_step_rate"] == 1.0
+
+
+def test_cofine_plan_cli_oracle_many_seeds(tmp_path, monkeypatch, capsys, tiny_loaded):
+    monkeypatch.setattr(cofine.scoring, "load_model", lambda *a, **k: tiny_loaded)
+    calib = _calib(tmp_path, 10)  # D=10 < 19: k > D, δ = 0, every set is full
+    out, gif = tmp_path / "plan.json", tmp_path / "ep.gif"
+    dataset = tmp_path / "scen.jsonl"
+    dataset.write_text("".join(json.dumps({"id": f"x{s}", "env_id": GOTO, "seed": s}) + "\n" for s in SHORT))
+    argv = ["plan", "--calibration", str(calib), "--model", "tiny", "--oracle", "--dataset", str(dataset)]
+    assert main([*argv, "--out", str(out), "--gif", str(gif)]) == 0
+    text = capsys.readouterr().out
+    assert "closed loop over 2 episode(s): success 100.0%, help rate 100.0%" in text
+    res = json.loads(out.read_text())
+    assert res["kind"] == "cofine-plan" and res["delta"] == 0.0 and res["model"] == "tiny:0"
+    assert [e["seed"] for e in res["episodes"]] == list(SHORT)
+    assert [e["n_steps"] for e in res["episodes"]] == [2, 2]
+    assert res["summary"]["success_rate"] == 1.0 and res["summary"]["set_size"] == 6.0
+    assert all((tmp_path / f"ep-{s}.gif").exists() for s in SHORT)
+    assert not (tmp_path / "plan.json.partial.jsonl").exists()
+    # the same again refuses to overwrite, then --overwrite works
+    assert main([*argv, "--out", str(out)]) == 2
+    assert "--overwrite" in capsys.readouterr().err
+
+
+def test_cofine_plan_cli_single_episode_prints_steps(tmp_path, monkeypatch, capsys, tiny_loaded):
+    monkeypatch.setattr(cofine.scoring, "load_model", lambda *a, **k: tiny_loaded)
+    calib = _calib(tmp_path, 10)
+    frames = tmp_path / "frames"
+    capsys.readouterr()
+    argv = ["plan", "--calibration", str(calib), "--oracle", "--family", "GoTo", "--seed", "55"]
+    assert main([*argv, "--frames", str(frames)]) == 0
+    text = capsys.readouterr().out
+    assert f"[{GOTO} seed 55] t=0" in text and "asked helper ->" in text and "GoTo: success, 2 steps" in text
+    assert (frames / "step_000.png").exists()
+
+
+def test_cofine_plan_refuses_a_calibration_for_another_model(tmp_path, monkeypatch, capsys, tiny_loaded):
+    monkeypatch.setattr(cofine.scoring, "load_model", lambda *a, **k: tiny_loaded)
+    calib = _calib(tmp_path, 10, model="embedded:gemma")
+    capsys.readouterr()
+    assert main(["plan", "--calibration", str(calib), "--oracle"]) == 2
+    err = capsys.readouterr().err
+    assert "model 'embedded:gemma' vs loaded 'tiny:0'" in err and "--allow-mismatch" in err
+
+
+def test_cofine_plan_bad_input(tmp_path, capsys):
+    calib = _calib(tmp_path, 10)
+    capsys.readouterr()
+    cases = [
+        (["--calibration", str(tmp_path / "none.json")], "does not exist"),
+        (["--calibration", str(calib), "--n", "0"], "--n 0"),
+        (["--calibration", str(calib), "--distribution", "mars"], "unknown distribution"),
+        (["--calibration", str(calib), "--family", "Fly"], "unknown mission family"),
+        (["--calibration", str(calib), "--style", "poetic"], "unknown prompt style"),
+        (["--calibration", str(calib), "--max-steps", "0"], "--max-steps"),
+        (["--calibration", str(calib), "--dataset", str(tmp_path / "nope.jsonl")], "does not exist"),
+    ]
+    for extra, match in cases:
+        assert main(["plan", *extra]) == 2, extra
+        err = capsys.readouterr().err
+        assert err.startswith("cofine: error:") and match in err, (extra, err)
