@@ -15,6 +15,7 @@ import math
 import shutil
 import time
 import warnings
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -27,7 +28,7 @@ from cofine.io import atomic_write_json, sha256_file, versions, write_jsonl
 from cofine.training import checkpoint as ckpt
 from cofine.training.config import TrainConfig, validate
 from cofine.training.curriculum import build_pools, make_phases, phase_at, unscheduled_families
-from cofine.training.data import build_pairs, collate, epoch_batches, load_records, steps_in_epoch
+from cofine.training.data import StepPairs, build_pairs, collate, epoch_batches, load_records, steps_in_epoch
 from cofine.training.lora import OptionHead, add_lora, autocast, load_trainable_state, trainable_state
 from cofine.training.losses import make_loss
 
@@ -94,29 +95,30 @@ def _check_finite(loss: torch.Tensor, accel, epoch: int, step: int, run_dir: Pat
         )
 
 
-def _run_epoch(head, optimizer, loss_fn, pairs, batches, delta, accel, loaded, cfg, bar, epoch, run_dir, last):
-    """One epoch of Alg. 2 lines 4-8 over ``batches`` (S, B); returns mean loss terms."""
+def _run_epoch(run: _Run, batches: np.ndarray, bar, epoch: int) -> dict[str, float]:
+    """The mini-batch updates of one epoch over ``batches`` (S, B); returns mean loss terms."""
+    accel, loaded, cfg = run.accel, run.loaded, run.cfg
     rank, world = accel.process_index, accel.num_processes
     b = batches.shape[1] // world
     sums = torch.zeros(len(TERM_KEYS), dtype=torch.float64)
     pad = loaded.tokenizer.pad_token_id or 0
-    head.train()
+    run.head.train()
     for step, gidx in enumerate(batches, 1):
-        ids, mask, y = collate(pairs, gidx[rank * b : (rank + 1) * b], pad, accel.device)
+        ids, mask, y = collate(run.pairs, gidx[rank * b : (rank + 1) * b], pad, accel.device)
         with autocast(accel.device, loaded.dtype):
-            logits = head(ids, mask)  # (b, 6)
-        loss, terms = loss_fn(logits, y, delta)
-        _check_finite(loss, accel, epoch, step, run_dir, last)
+            logits = run.head(ids, mask)  # (b, 6)
+        loss, terms = run.loss_fn(logits, y, run.delta)
+        _check_finite(loss, accel, epoch, step, run.run_dir, run.epoch)
         accel.backward(loss)
         if cfg.optim.max_grad_norm:
-            accel.clip_grad_norm_(head.parameters(), cfg.optim.max_grad_norm)
-        optimizer.step()
-        optimizer.zero_grad(set_to_none=True)
+            accel.clip_grad_norm_(run.head.parameters(), cfg.optim.max_grad_norm)
+        run.optimizer.step()
+        run.optimizer.zero_grad(set_to_none=True)
         terms = {"loss": loss.detach(), **terms}
         sums += torch.tensor([float(terms.get(k, math.nan)) for k in TERM_KEYS], dtype=torch.float64)
         if bar is not None:
             bar.update(batches.shape[1])
-            bar.set_postfix(loss=f"{terms['loss'].item():.3f}", delta=f"{delta:.3f}", refresh=False)
+            bar.set_postfix(loss=f"{terms['loss'].item():.3f}", delta=f"{run.delta:.3f}", refresh=False)
     means = sums / len(batches)
     if world > 1:
         means = accel.reduce(means.to(accel.device), reduction="mean").cpu()
@@ -154,6 +156,113 @@ def _calibration_record(cal, cal_metrics: dict, loaded, cfg: TrainConfig, adapte
     }
 
 
+@dataclass
+class _Run:
+    """Everything one training run holds between epochs."""
+
+    cfg: TrainConfig
+    run_dir: Path
+    accel: Any
+    loaded: Any  # LoadedModel whose .model is the PeftModel
+    head: Any  # OptionHead (DDP-wrapped under a multi-process launch)
+    optimizer: Any
+    loss_fn: Any
+    pairs: StepPairs
+    phases: list
+    pools: list
+    cal_records: list[dict]
+    n_steps: dict[int, int]
+    epoch: int = 0  # last finished epoch
+    delta: float | None = None
+    log: list[dict] = field(default_factory=list)
+    last_plot: float = 0.0
+
+
+def _setup(cfg: TrainConfig, run_dir: Path, resume: bool, overwrite: bool, accel) -> _Run:
+    """Load and check every input, then open the run directory and restore the last checkpoint."""
+    from cofine.prompts import check_style
+
+    train_records = load_records(cfg.data.train, "data.train")
+    cal_records = load_records(cfg.data.cal, "data.cal")
+    check_style(cfg.data.style)
+    b_global, world = cfg.optim.batch_size, accel.num_processes
+    if b_global % world:
+        raise CofineError(f"optim.batch_size {b_global} is not divisible by the {world} processes; pick a multiple")
+    loss_fn = make_loss(cfg.method.name, cfg.method.lam, cfg.method.psi, cfg.method.temperature, cfg.method.beta)
+    loaded = _load(cfg, str(accel.device))
+    ckpt.seed_everything(cfg.optim.seed)
+    model = add_lora(loaded.model, cfg.lora.r, cfg.lora.alpha, cfg.lora.dropout, cfg.lora.targets, cfg.optim.seed)
+    loaded = dataclasses.replace(loaded, model=model)
+    pairs = build_pairs(train_records, cfg.data.style, _encode(loaded))
+    phases = make_phases(cfg.curriculum)
+    pools = build_pools(phases, pairs.families, cfg.optim.seed, source=str(cfg.data.train))
+    if accel.is_main_process and (extra := unscheduled_families(phases, pairs.families)):
+        print(f"cofine train: note: families {extra} in {cfg.data.train} are in no curriculum phase; not trained")
+    meta = {"base_model": loaded.identity, "train_sha256": sha256_file(cfg.data.train), "cal_sha256": sha256_file(cfg.data.cal)}
+    _main_only(accel, lambda: _open_run_dir(run_dir, to_dict(cfg), meta, resume, overwrite))
+    optimizer = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=cfg.optim.lr)
+    saved = ckpt.load_checkpoint(run_dir) if resume else None
+    if saved is not None:
+        load_trainable_state(model, saved["trainable"], str(run_dir / ckpt.CKPT_DIR))
+        optimizer.load_state_dict(saved["optimizer"])
+        ckpt.set_rng_state(saved["state"]["rng"], saved["torch_rng"])
+    head, optimizer = accel.prepare(OptionHead(model, loaded.option_ids), optimizer)
+    n_steps = {
+        e: steps_in_epoch(len(pools[phase_at(phases, e).index]), b_global, cfg.optim.steps_per_epoch)
+        for e in range(1, cfg.optim.epochs + 1)
+    }
+    run = _Run(cfg, run_dir, accel, loaded, head, optimizer, loss_fn, pairs, phases, pools, cal_records, n_steps)
+    if saved is not None:
+        run.epoch, run.delta, run.log = saved["state"]["epoch"], saved["state"]["delta"], saved["state"]["log"]
+    return run
+
+
+def _epoch(run: _Run, epoch: int, bar) -> None:
+    """Alg. 2 for one epoch: δ every K epochs (line 5), then the mini-batch updates (lines 4, 6-8)."""
+    cfg = run.cfg
+    phase = phase_at(run.phases, epoch)
+    rec: dict[str, Any] = {"epoch": epoch, "phase": phase.index + 1, "family": phase.family}
+    t0 = time.perf_counter()
+    if run.delta is None or (epoch - 1) % cfg.conformal.K == 0:
+        cal, rec["cal"] = calibrate_delta(run.loaded, run.cal_records, cfg, run.accel)
+        run.delta = cal.delta
+    t1 = time.perf_counter()
+    pool = run.pools[phase.index]
+    batches = epoch_batches(pool, run.n_steps[epoch], cfg.optim.batch_size, cfg.optim.seed, epoch)  # (S, B)
+    terms = _run_epoch(run, batches, bar, epoch)
+    secs = time.perf_counter() - t1
+    rec.update(delta=run.delta, pool=len(pool), steps=len(batches), examples=int(batches.size))
+    rec.update(terms)
+    rec["train_acc"] = rec.pop("acc")
+    rec.update(seconds=round(secs, 3), cal_seconds=round(t1 - t0, 3), examples_per_s=round(batches.size / secs, 3))
+    run.log.append(rec)
+    run.epoch = epoch
+
+
+def _save(run: _Run) -> None:
+    """Per-epoch checkpoint, log.jsonl and (at most once a minute, and at the end) curves.png."""
+    if run.accel.is_main_process:
+        state = {"delta": run.delta, "log": run.log}
+        model = run.loaded.model
+        ckpt.save_checkpoint(run.run_dir, run.epoch, trainable_state(model), run.optimizer.state_dict(), state)
+        write_jsonl(run.run_dir / "log.jsonl", run.log)
+        if run.epoch == run.cfg.optim.epochs or time.monotonic() - run.last_plot > 60:
+            _plot(run.log, run.run_dir, run.cfg)
+            run.last_plot = time.monotonic()
+    run.accel.wait_for_everyone()
+
+
+def _progress(run: _Run):
+    if not (run.accel.is_main_process and run.cfg.progress):
+        return None
+    from tqdm import tqdm
+
+    b = run.cfg.optim.batch_size
+    total = sum(run.n_steps.values()) * b
+    done = sum(run.n_steps[e] for e in range(1, run.epoch + 1)) * b
+    return tqdm(total=total, initial=done, unit="ex", desc=f"train {run.cfg.method.name}", dynamic_ncols=True)
+
+
 def train(
     cfg: TrainConfig, out_dir: str | Path, resume: bool = False, overwrite: bool = False, stop_after: int | None = None
 ) -> Path:
@@ -161,95 +270,31 @@ def train(
 
     ``resume`` continues from the last checkpoint (a finished run is returned as is); ``overwrite``
     replaces an existing run; ``stop_after`` stops cleanly after that epoch's checkpoint (time-boxed
-    jobs, tests) so that a later ``resume`` finishes the run.
+    jobs, tests) so that a later ``resume`` finishes the run. Every input is checked before the run
+    directory is touched.
     """
     cfg = validate(copy.deepcopy(cfg))
     run_dir = Path(out_dir)
-    accel = _accelerator(cfg)
-    main = accel.is_main_process
-    cfg_dict = to_dict(cfg)
-    # validate every input before touching the run directory
-    train_records = load_records(cfg.data.train, "data.train")
-    cal_records = load_records(cfg.data.cal, "data.cal")
-    from cofine.prompts import check_style
-
-    check_style(cfg.data.style)
     if resume and ckpt.is_complete(run_dir):
-        ckpt.prepare_run_dir(run_dir, cfg_dict, {}, resume=True, overwrite=False)
+        ckpt.prepare_run_dir(run_dir, to_dict(cfg), {}, resume=True, overwrite=False)  # config must match
         return run_dir
-    loaded = _load(cfg, str(accel.device))
-    meta = {
-        "base_model": loaded.identity,
-        "train_sha256": sha256_file(cfg.data.train),
-        "cal_sha256": sha256_file(cfg.data.cal),
-    }
-    _main_only(accel, lambda: _open_run_dir(run_dir, cfg_dict, meta, resume, overwrite))
-    ckpt.seed_everything(cfg.optim.seed)
-    model = add_lora(loaded.model, cfg.lora.r, cfg.lora.alpha, cfg.lora.dropout, cfg.lora.targets, cfg.optim.seed)
-    loaded = dataclasses.replace(loaded, model=model)
-    pairs = build_pairs(train_records, cfg.data.style, _encode(loaded))
-    phases = make_phases(cfg.curriculum)
-    pools = build_pools(phases, pairs.families, cfg.optim.seed, source=str(cfg.data.train))
-    if main and (extra := unscheduled_families(phases, pairs.families)):
-        print(f"cofine train: note: families {extra} in {cfg.data.train} are in no curriculum phase; not trained")
-    b_global, world = cfg.optim.batch_size, accel.num_processes
-    if b_global % world:
-        raise CofineError(f"optim.batch_size {b_global} is not divisible by the {world} processes; pick a multiple")
-    loss_fn = make_loss(cfg.method.name, cfg.method.lam, cfg.method.psi, cfg.method.temperature, cfg.method.beta)
-    optimizer = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=cfg.optim.lr)
-    start, delta, log = 0, None, []
-    saved = ckpt.load_checkpoint(run_dir) if resume else None
-    accel.wait_for_everyone()
-    if saved is not None:
-        load_trainable_state(model, saved["trainable"], str(run_dir / ckpt.CKPT_DIR))
-        optimizer.load_state_dict(saved["optimizer"])
-        ckpt.set_rng_state(saved["state"]["rng"], saved["torch_rng"])
-        start, delta, log = saved["state"]["epoch"], saved["state"]["delta"], saved["state"]["log"]
-    head = OptionHead(model, loaded.option_ids)
-    head, optimizer = accel.prepare(head, optimizer)
-    n_steps = {
-        e: steps_in_epoch(len(pools[phase_at(phases, e).index]), b_global, cfg.optim.steps_per_epoch)
-        for e in range(1, cfg.optim.epochs + 1)
-    }
-    bar = None
-    if main and cfg.progress:
-        from tqdm import tqdm
-
-        total = sum(n_steps.values()) * b_global
-        done = sum(n_steps[e] for e in range(1, start + 1)) * b_global
-        bar = tqdm(total=total, initial=done, unit="ex", desc=f"train {cfg.method.name}", dynamic_ncols=True)
-    for epoch in range(start + 1, cfg.optim.epochs + 1):
-        t0 = time.perf_counter()
-        phase = phase_at(phases, epoch)
-        rec: dict[str, Any] = {"epoch": epoch, "phase": phase.index + 1, "family": phase.family}
-        if delta is None or (epoch - 1) % cfg.conformal.K == 0:
-            cal, rec["cal"] = calibrate_delta(loaded, cal_records, cfg, accel)
-            delta = cal.delta
-        pool = pools[phase.index]
-        batches = epoch_batches(pool, n_steps[epoch], b_global, cfg.optim.seed, epoch)  # (S, B)
-        terms = _run_epoch(head, optimizer, loss_fn, pairs, batches, delta, accel, loaded, cfg, bar, epoch, run_dir, start)
-        secs = time.perf_counter() - t0
-        rec.update(delta=delta, pool=len(pool), steps=len(batches), examples=batches.size, seconds=round(secs, 3))
-        rec.update(terms)
-        rec["train_acc"] = rec.pop("acc")
-        rec["examples_per_s"] = round(batches.size / secs, 3)
-        log.append(rec)
-        if main:
-            state = {"delta": delta, "log": log}
-            ckpt.save_checkpoint(run_dir, epoch, trainable_state(model), optimizer.state_dict(), state)
-            write_jsonl(run_dir / "log.jsonl", log)
-            _plot(log, run_dir, cfg)
-        start = epoch
-        accel.wait_for_everyone()
-        if stop_after is not None and epoch >= stop_after and epoch < cfg.optim.epochs:
-            if bar is not None:
-                bar.close()
-            return run_dir
-    if bar is not None:
-        bar.close()
-    final, final_metrics = calibrate_delta(loaded, cal_records, cfg, accel)
-    if main:
-        _finish(run_dir, model, loaded, cfg, final, final_metrics, log)
+    accel = _accelerator(cfg)
+    run = _setup(cfg, run_dir, resume, overwrite, accel)
+    bar = _progress(run)
+    try:
+        for epoch in range(run.epoch + 1, cfg.optim.epochs + 1):
+            _epoch(run, epoch, bar)
+            _save(run)
+            if stop_after is not None and stop_after <= epoch < cfg.optim.epochs:
+                return run_dir
+    finally:
+        if bar is not None:
+            bar.close()
+    final, final_metrics = calibrate_delta(run.loaded, run.cal_records, cfg, accel)
+    if accel.is_main_process:
+        if run.last_plot == 0.0 and run.log:
+            _plot(run.log, run_dir, cfg)
+        _finish(run_dir, run.loaded, cfg, final, final_metrics, run.log)
     accel.wait_for_everyone()
     return run_dir
 
@@ -282,7 +327,7 @@ def _plot(log: list[dict], run_dir: Path, cfg: TrainConfig) -> None:
     plot_curves(log, run_dir / "curves.png", title=f"{cfg.method.name} λ={cfg.method.lam:g}")
 
 
-def _finish(run_dir: Path, model, loaded, cfg: TrainConfig, final, final_metrics: dict, log: list[dict]) -> None:
+def _finish(run_dir: Path, loaded, cfg: TrainConfig, final, final_metrics: dict, log: list[dict]) -> None:
     """Write the final adapter and calibration.json (both present = the run is complete)."""
     from cofine.scoring.models import adapter_identity
 
@@ -296,6 +341,6 @@ def _finish(run_dir: Path, model, loaded, cfg: TrainConfig, final, final_metrics
         "calibration": final.to_dict(),
         "run_config": to_dict(cfg),
     }
-    _save_adapter(run_dir, model, meta)
+    _save_adapter(run_dir, loaded.model, meta)
     record = _calibration_record(final, final_metrics, loaded, cfg, adapter_identity(run_dir / "adapter"))
     atomic_write_json(run_dir / "calibration.json", record)

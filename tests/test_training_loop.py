@@ -1,0 +1,152 @@
+"""Algorithm 2 loop on the tiny random-weight model: run layout, resume = uninterrupted, bad inputs, NaN stop."""
+
+import json
+
+import pytest
+import torch
+from safetensors.torch import load_file
+
+from cofine.errors import CofineError
+from cofine.io import read_jsonl, write_jsonl
+from cofine.training import load_train_config, train
+
+VOLATILE = ("seconds", "cal_seconds", "examples_per_s")
+
+
+@pytest.fixture(scope="module")
+def datasets(tmp_path_factory):
+    from cofine.envs import generate_dataset
+
+    root = tmp_path_factory.mktemp("data")
+    paths = {}
+    for split, n in (("train", 8), ("cal", 4)):
+        recs, _ = generate_dataset("babyai", split, n, seed=0, workers=1, progress=False)
+        paths[split] = root / f"{split}.jsonl"
+        write_jsonl(paths[split], recs)
+    return paths
+
+
+def tiny_cfg(datasets, *extra):
+    return load_train_config(
+        None,
+        [
+            "model.name=tiny",
+            "model.dtype=fp32",  # bf16 elementwise ops are slow on CPU at this toy width
+            f"data.train={datasets['train']}",
+            f"data.cal={datasets['cal']}",
+            "optim.epochs=3",
+            "optim.steps_per_epoch=2",
+            "optim.lr=1e-3",
+            "conformal.K=2",
+            "conformal.alpha=0.25",
+            "curriculum.start_epochs=[1, 2, 3, 4]",
+            "progress=false",
+            *extra,
+        ],
+    )
+
+
+def stable_log(run):
+    return [{k: v for k, v in r.items() if k not in VOLATILE} for r in read_jsonl(run / "log.jsonl")]
+
+
+def test_resume_reaches_the_uninterrupted_result(datasets, tmp_path):
+    cfg = tiny_cfg(datasets)
+    straight = train(cfg, tmp_path / "straight")
+    for name in ("config.yaml", "versions.json", "log.jsonl", "curves.png", "calibration.json", "meta.json"):
+        assert (straight / name).is_file(), name
+    log = stable_log(straight)
+    assert [r["epoch"] for r in log] == [1, 2, 3] and [r["family"] for r in log] == ["GoTo", "PickUp", "PickUpThenGoTo"]
+    assert "cal" in log[0] and "cal" not in log[1] and "cal" in log[2]  # δ recomputed at epochs 1 and K+1 = 3
+    assert all(r["steps"] == 2 and r["examples"] == 8 and 0 < r["delta"] <= 1 for r in log)
+    assert all({"loss", "ce", "cp", "train_acc", "set_size"} <= set(r) for r in log)
+    meta = json.loads((straight / "adapter" / "cofine_adapter.json").read_text())
+    cal = json.loads((straight / "calibration.json").read_text())
+    assert meta["base_model"] == "tiny:0" and meta["method"] == "cofine" and meta["lambda"] == pytest.approx(0.1)
+    assert meta["delta"] == pytest.approx(cal["delta"]) and cal["kind"] == "cofine-calibration" and cal["n"] == 4
+
+    part = train(cfg, tmp_path / "resumed", stop_after=1)
+    assert not (part / "adapter").exists()
+    assert json.loads((part / "checkpoint" / "latest.json").read_text())["epoch"] == 1
+    train(cfg, part, resume=True)
+    a = load_file(straight / "adapter" / "adapter_model.safetensors")
+    b = load_file(part / "adapter" / "adapter_model.safetensors")
+    assert a.keys() == b.keys() and len(a) > 0
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert stable_log(part) == log
+    assert json.loads((part / "calibration.json").read_text())["delta"] == cal["delta"]
+    # the trained adapter moved away from the LoRA init (B = 0) and loads through the scoring layer
+    assert any(k.endswith("lora_B.weight") and a[k].abs().max() > 0 for k in a)
+    from cofine.scoring import load_model
+
+    loaded = load_model("tiny", adapter=str(straight / "adapter"))
+    assert loaded.adapter_identity is not None
+    with pytest.raises(CofineError, match="trained for base model tiny:0"):
+        load_model("tiny:1", adapter=str(straight / "adapter"))
+    # resuming a finished run is a no-op that returns it
+    assert train(cfg, part, resume=True) == part
+
+
+@pytest.mark.parametrize("method, term, dtype", [("ua", "ce", "fp32"), ("ui", "ui", "fp32")])
+def test_baselines_train(datasets, tmp_path, method, term, dtype):
+    cfg = tiny_cfg(datasets, f"method.name={method}", "optim.epochs=1", "optim.steps_per_epoch=1", f"model.dtype={dtype}")
+    run = train(cfg, tmp_path / method)
+    (rec,) = read_jsonl(run / "log.jsonl")
+    assert term in rec and "cp" not in rec
+    if method == "ua":
+        assert rec["loss"] == pytest.approx(rec["ce"])
+    else:
+        assert rec["loss"] == pytest.approx(rec["ui"])
+
+
+def test_run_dir_guards_keep_everything(datasets, tmp_path):
+    cfg = tiny_cfg(datasets, "optim.epochs=1", "optim.steps_per_epoch=1")
+    run = train(cfg, tmp_path / "run")
+    before = {p.name: p.read_bytes() for p in run.iterdir() if p.is_file()}
+    with pytest.raises(CofineError, match="already holds files; pass --resume"):
+        train(cfg, run)
+    with pytest.raises(CofineError, match=r"different config \(differs in: optim.lr, optim.seed\)"):
+        train(tiny_cfg(datasets, "optim.epochs=1", "optim.steps_per_epoch=1", "optim.lr=1e-4", "optim.seed=3"), run, resume=True)
+    assert {p.name: p.read_bytes() for p in run.iterdir() if p.is_file()} == before
+    other = tmp_path / "not-a-run"
+    other.mkdir()
+    (other / "notes.txt").write_text("keep me")
+    with pytest.raises(CofineError, match="does not hold a cofine run"):
+        train(cfg, other, overwrite=True)
+    assert (other / "notes.txt").read_text() == "keep me"
+
+
+def test_bad_dataset_fails_before_touching_disk(datasets, tmp_path):
+    recs = read_jsonl(datasets["train"])
+    recs[1]["actions"][0] = 7
+    bad = tmp_path / "bad.jsonl"
+    write_jsonl(bad, recs)
+    with pytest.raises(CofineError, match=f"{bad}: scenario {recs[1]['id']} has action 7 at step 0"):
+        train(tiny_cfg(datasets, f"data.train={bad}"), tmp_path / "run")
+    assert not (tmp_path / "run").exists()
+    only_goto = tmp_path / "goto.jsonl"
+    write_jsonl(only_goto, [r for r in recs if r["family"] == "GoTo" and r is not recs[1]])
+    with pytest.raises(CofineError, match="phase 2 \\(family PickUp.*no training data"):
+        train(tiny_cfg(datasets, f"data.train={only_goto}"), tmp_path / "run")
+    assert not (tmp_path / "run").exists()
+
+
+def test_nan_loss_stops_and_keeps_last_checkpoint(datasets, tmp_path, monkeypatch):
+    import cofine.training.loop as loop
+    from cofine.training.losses import CrossEntropy
+
+    class NanAtEpoch2(CrossEntropy):
+        calls = 0
+
+        def forward(self, logits, targets, delta):
+            NanAtEpoch2.calls += 1
+            loss, terms = super().forward(logits, targets, delta)
+            return (loss * float("nan"), terms) if NanAtEpoch2.calls > 2 else (loss, terms)
+
+    monkeypatch.setattr(loop, "make_loss", lambda *a, **k: NanAtEpoch2())
+    with pytest.raises(CofineError, match="NaN/inf at epoch 2, step 1; the last good checkpoint \\(epoch 1\\) is kept"):
+        train(tiny_cfg(datasets, "method.name=ua"), tmp_path / "run")
+    run = tmp_path / "run"
+    assert json.loads((run / "checkpoint" / "latest.json").read_text())["epoch"] == 1
+    assert (run / "checkpoint" / "epoch-0001" / "trainable.pt").is_file()
+    assert not (run / "adapter").exists() and len(read_jsonl(run / "log.jsonl")) == 1
