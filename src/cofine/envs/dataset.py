@@ -129,7 +129,7 @@ def generate_dataset(
             results = map(_solve, jobs)
             _consume(results, records, rejections, bar)
         else:
-            with mp.get_context("spawn").Pool(workers) as pool:
+            with _context().Pool(workers) as pool:
                 _consume(pool.imap(_solve, jobs, chunksize=4), records, rejections, bar)
     finally:
         bar.close()
@@ -142,6 +142,12 @@ def generate_dataset(
     return records, stats
 
 
+def _context():
+    """fork where the platform has it (fast, works from any __main__; the workers never touch
+    torch), else spawn."""
+    return mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
+
+
 def _consume(results, records: list[dict], rejections: Counter, bar: tqdm) -> None:
     for i, record, rejected in results:
         rejections.update(rejected)
@@ -152,3 +158,44 @@ def _consume(results, records: list[dict], rejections: Counter, bar: tqdm) -> No
             )
         records.append(record)
         bar.update(1)
+
+
+_REQUIRED = ("id", "distribution", "family", "mission", "env_id", "seed", "horizon", "actions", "steps")
+
+
+def check_record(rec: dict, where: str) -> dict:
+    """Validate one dataset record (schema 1); raise a one-line CofineError naming ``where``."""
+    fix = "regenerate it with `cofine data generate`"
+    if rec.get("schema") != SCHEMA:
+        raise CofineError(f"{where} has schema {rec.get('schema')!r}, expected {SCHEMA}; {fix}")
+    missing = [k for k in _REQUIRED if k not in rec]
+    if missing:
+        raise CofineError(
+            f"{where} lacks field(s) {', '.join(missing)}; the file is not a cofine dataset, {fix}"
+        )
+    actions, steps = rec["actions"], rec["steps"]
+    if not isinstance(actions, list) or not isinstance(steps, list) or not actions:
+        raise CofineError(f"{where} has no actions/steps lists; {fix}")
+    if rec["horizon"] != len(actions) or len(steps) != len(actions):
+        raise CofineError(
+            f"{where}: horizon {rec['horizon']} != {len(actions)} actions / {len(steps)} steps; {fix}"
+        )
+    if any(isinstance(a, bool) or not isinstance(a, int) or not 0 <= a < len(ACTIONS) for a in actions):
+        raise CofineError(f"{where} has an action outside 0..{len(ACTIONS) - 1}; {fix}")
+    if rec["family"] not in FAMILIES or rec["distribution"] not in DISTRIBUTIONS:
+        raise CofineError(
+            f"{where} has unknown family/distribution {rec['family']!r}/{rec['distribution']!r}; {fix}"
+        )
+    return rec
+
+
+def read_dataset(path) -> list[dict]:
+    """Read and validate a dataset JSONL file; malformed or truncated files give a CofineError."""
+    from cofine.io import read_jsonl
+
+    records = read_jsonl(path)
+    if not records:
+        raise CofineError(f"{path} contains no scenarios; generate a dataset with `cofine data generate`")
+    for i, rec in enumerate(records):
+        check_record(rec, f"{path} record {i + 1}")
+    return records

@@ -1,0 +1,153 @@
+"""`cofine data generate|stats`: scenario datasets from D / D′ (paper §4.1, §4.4) and their statistics."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import time
+from collections import defaultdict
+from pathlib import Path
+
+from cofine.errors import CofineError
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("data", help="generate scenario datasets and print their statistics")
+    sub = p.add_subparsers(dest="data_command", required=True)
+
+    g = sub.add_parser(
+        "generate",
+        help="write one split (train/cal/val) of scenarios with expert plans as JSON Lines",
+        description="Scenarios xi ~ D (babyai, 8x8) or D' (minicity, 3x5) with BabyAIBot plans checked "
+        "by replay. Defaults are the paper's sizes: babyai 4000 train / 400 cal / 400 val, minicity 80 val.",
+    )
+    g.add_argument("--distribution", required=True, help="babyai (D) or minicity (D')")
+    g.add_argument("--split", required=True, help="train, cal or val (splits never share a seed)")
+    g.add_argument("--n", default=None, help="number of scenarios (default: the paper's size)")
+    g.add_argument("--seed", default="0", help="dataset seed (default 0)")
+    g.add_argument("--families", default=None, help="comma list, e.g. GoTo,PickUp (default: all four)")
+    g.add_argument("--workers", default="2", help="worker processes (default 2)")
+    g.add_argument("--horizon-cap", default="64", help="longest accepted plan (default 64)")
+    g.add_argument("--out", required=True, metavar="FILE", help="JSON Lines file to write")
+    g.add_argument("--overwrite", action="store_true", help="replace FILE if it exists")
+    g.add_argument("--no-progress", action="store_true", help="no progress bar")
+    g.set_defaults(func=run_generate)
+
+    s = sub.add_parser("stats", help="counts and horizons per family of a dataset file")
+    s.add_argument("file", metavar="FILE", help="dataset JSON Lines file")
+    s.set_defaults(func=run_stats)
+
+
+def _int(value: str | None, flag: str, example: str) -> int | None:
+    if value is None:
+        return None
+    try:
+        return int(value)
+    except ValueError:
+        raise CofineError(f"{flag} must be an integer, got {value!r}; pass e.g. {flag} {example}") from None
+
+
+def check_writable(out: Path, overwrite: bool) -> None:
+    """Fail before any work if ``out`` exists (without overwrite) or cannot be written."""
+    if out.is_dir():
+        raise CofineError(f"--out {out} is a directory; give a file path")
+    if out.exists() and not overwrite:
+        raise CofineError(f"{out} already exists; pass --overwrite to replace it or choose another --out")
+    parent = out.parent if str(out.parent) else Path(".")
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir() or not os.access(parent, os.W_OK):
+        raise CofineError(
+            f"cannot write {out}: {parent} is not a writable directory; choose a writable --out"
+        )
+
+
+def run_generate(args: argparse.Namespace) -> int:
+    from cofine.envs.dataset import DEFAULT_SIZES, check_families, generate_dataset, seed_base
+    from cofine.envs.objects import check_distribution
+    from cofine.io import atomic_write_json, sha256_file, versions, write_jsonl
+
+    dist = check_distribution(args.distribution)
+    if args.split not in DEFAULT_SIZES[dist]:
+        raise CofineError(f"unknown split {args.split!r}; choose one of train, cal, val")
+    n = _int(args.n, "--n", "100")
+    n = DEFAULT_SIZES[dist][args.split] if n is None else n
+    if n <= 0:
+        raise CofineError(f"--n must be a positive number of scenarios, got {n}; pass e.g. --n 100")
+    families = check_families(args.families.split(",") if args.families is not None else None)
+    seed = _int(args.seed, "--seed", "0")
+    workers = _int(args.workers, "--workers", "2")
+    cap = _int(args.horizon_cap, "--horizon-cap", "64")
+    out = Path(args.out)
+    check_writable(out, args.overwrite)
+
+    t0 = time.perf_counter()
+    records, stats = generate_dataset(
+        dist,
+        args.split,
+        n,
+        seed=seed,
+        families=families,
+        workers=workers,
+        horizon_cap=cap,
+        progress=not args.no_progress,
+    )
+    write_jsonl(out, records, overwrite=args.overwrite)
+    elapsed = time.perf_counter() - t0
+    meta = {
+        "kind": "cofine-dataset-meta",
+        "schema": 1,
+        "dataset": out.name,
+        "sha256": sha256_file(out),
+        "config": {
+            "distribution": dist,
+            "split": args.split,
+            "n": n,
+            "seed": seed,
+            "families": list(families),
+            "horizon_cap": cap,
+            "seed_base": seed_base(dist, args.split, seed),
+        },
+        "stats": stats,
+        "versions": versions(),
+    }
+    atomic_write_json(out.with_name(out.name + ".meta.json"), meta)
+    rej = stats["rejections"]
+    fams = ", ".join(f"{f} {c}" for f, c in stats["families"].items())
+    print(
+        f"wrote {stats['n']} {dist}/{args.split} scenarios to {out} in {elapsed:.1f}s "
+        f"({stats['n'] / elapsed:.1f} scenarios/s, {workers} workers)"
+    )
+    print(f"families: {fams}")
+    print(
+        f"seeds tried: {stats['attempts']}, rejected: {sum(rej.values())}"
+        + (" (" + ", ".join(f"{k} {v}" for k, v in rej.items()) + ")" if rej else "")
+    )
+    return 0
+
+
+def run_stats(args: argparse.Namespace) -> int:
+    from cofine.envs.dataset import read_dataset
+    from cofine.prompts import prompt_styles, scenario_prompts
+
+    records = read_dataset(args.file)
+    by_family: dict[str, list[dict]] = defaultdict(list)
+    for rec in records:
+        by_family[rec["family"]].append(rec)
+    dists = sorted({r["distribution"] for r in records})
+    splits = sorted({r.get("split", "?") for r in records})
+    print(f"{args.file}: {len(records)} scenarios, distribution {'/'.join(dists)}, split {'/'.join(splits)}")
+    styles = prompt_styles()
+    header = f"{'family':<16}{'count':>6}{'H min':>7}{'H med':>7}{'H max':>7}"
+    header += "".join(f"{s + ' chars med/max':>24}" for s in styles)
+    print(header)
+    rows = [(fam, by_family[fam]) for fam in sorted(by_family)] + [("all", records)]
+    for fam, recs in rows:
+        hs = [r["horizon"] for r in recs]
+        line = f"{fam:<16}{len(recs):>6}{min(hs):>7}{statistics.median(hs):>7g}{max(hs):>7}"
+        for style in styles:
+            lens = [len(p) for r in recs for p in scenario_prompts(r, style)]
+            line += f"{f'{statistics.median(lens):g}/{max(lens)}':>24}"
+        print(line)
+    return 0
