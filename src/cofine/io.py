@@ -36,6 +36,7 @@ def atomic_open(path: str | Path, mode: str = "w", overwrite: bool = True) -> It
             yield f
             f.flush()
             os.fsync(f.fileno())
+        os.chmod(tmp, 0o644)  # mkstemp creates 0600; results are meant to be shared
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(OSError):
