@@ -39,7 +39,9 @@ CAL_KEYS = ("top1_step_accuracy", "set_size", "help_rate", "coverage", "verifica
 def _accelerator(cfg: TrainConfig):
     from accelerate import Accelerator
 
-    return Accelerator(cpu=cfg.model.device == "cpu")
+    # cpu=True is what makes accelerate join a multi-process CPU (gloo) group under `accelerate launch`
+    cpu = (cfg.model.device or "").startswith("cpu") or not torch.cuda.is_available()
+    return Accelerator(cpu=cpu)
 
 
 def _load(cfg: TrainConfig, device: str):
