@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 
 import numpy as np
-import pytest
 
 import cofine.scoring
 from cofine.cli.main import main
@@ -17,11 +16,6 @@ GOTO = "cofine/BabyAI-GoTo-v0"
 SHORT = (34, 41)  # seeds whose expert plans are 2 steps long: keeps the tiny-model runs quick
 
 
-@pytest.fixture(scope="module")
-def tiny_loaded():
-    return cofine.scoring.load_model("tiny")
-
-
 def _calib(tmp_path, n, model="tiny:0", alpha="0.05"):
     scores = make_scores(tmp_path / f"cal-{n}.jsonl", n, model=model)
     out = tmp_path / f"calib-{n}-{model.replace(':', '_')}.json"
@@ -29,8 +23,8 @@ def _calib(tmp_path, n, model="tiny:0", alpha="0.05"):
     return out
 
 
-def test_tiny_model_in_closed_loop(tiny_loaded):
-    scorer = cofine.scoring.Scorer(tiny_loaded, progress=False)
+def test_tiny_model_in_closed_loop(tiny):
+    scorer = cofine.scoring.Scorer(tiny, progress=False)
     robots = [SimRobot(GOTO, s) for s in SHORT]
     eps = run_episodes(
         robots, scorer.score_prompts, 0.0, OracleHelper(), experts=[BotExpert(r.env) for r in robots]
@@ -44,8 +38,8 @@ def test_tiny_model_in_closed_loop(tiny_loaded):
     assert eps[0].outcome == "empty_set" and summarize(eps)["empty_step_rate"] == 1.0
 
 
-def test_cofine_plan_cli_oracle_many_seeds(tmp_path, monkeypatch, capsys, tiny_loaded):
-    monkeypatch.setattr(cofine.scoring, "load_model", lambda *a, **k: tiny_loaded)
+def test_cofine_plan_cli_oracle_many_seeds(tmp_path, monkeypatch, capsys, tiny):
+    monkeypatch.setattr(cofine.scoring, "load_model", lambda *a, **k: tiny)
     calib = _calib(tmp_path, 10)  # D=10 < 19: k > D, δ = 0, every set is full
     out, gif = tmp_path / "plan.json", tmp_path / "ep.gif"
     dataset = tmp_path / "scen.jsonl"
@@ -66,8 +60,8 @@ def test_cofine_plan_cli_oracle_many_seeds(tmp_path, monkeypatch, capsys, tiny_l
     assert "--overwrite" in capsys.readouterr().err
 
 
-def test_cofine_plan_cli_single_episode_prints_steps(tmp_path, monkeypatch, capsys, tiny_loaded):
-    monkeypatch.setattr(cofine.scoring, "load_model", lambda *a, **k: tiny_loaded)
+def test_cofine_plan_cli_single_episode_prints_steps(tmp_path, monkeypatch, capsys, tiny):
+    monkeypatch.setattr(cofine.scoring, "load_model", lambda *a, **k: tiny)
     calib = _calib(tmp_path, 10)
     frames = tmp_path / "frames"
     capsys.readouterr()
@@ -78,8 +72,8 @@ def test_cofine_plan_cli_single_episode_prints_steps(tmp_path, monkeypatch, caps
     assert (frames / "step_000.png").exists()
 
 
-def test_cofine_plan_refuses_a_calibration_for_another_model(tmp_path, monkeypatch, capsys, tiny_loaded):
-    monkeypatch.setattr(cofine.scoring, "load_model", lambda *a, **k: tiny_loaded)
+def test_cofine_plan_refuses_a_calibration_for_another_model(tmp_path, monkeypatch, capsys, tiny):
+    monkeypatch.setattr(cofine.scoring, "load_model", lambda *a, **k: tiny)
     calib = _calib(tmp_path, 10, model="embedded:gemma")
     capsys.readouterr()
     assert main(["plan", "--calibration", str(calib), "--oracle"]) == 2
