@@ -72,6 +72,23 @@ def test_cofine_plan_cli_single_episode_prints_steps(tmp_path, monkeypatch, caps
     assert (frames / "step_000.png").exists()
 
 
+def test_cofine_plan_asks_the_person_at_the_terminal(tmp_path, monkeypatch, capsys, tiny):
+    monkeypatch.setattr(cofine.scoring, "load_model", lambda *a, **k: tiny)
+    calib = _calib(tmp_path, 10)  # δ = 0: every set is full, so the person is asked at once
+    answers = iter(["9", "1", "none"])
+    monkeypatch.setattr("builtins.input", lambda prompt: next(answers))
+    out = tmp_path / "plan.json"
+    assert (
+        main(["plan", "--calibration", str(calib), "--family", "GoTo", "--seed", "55", "--out", str(out)])
+        == 0
+    )
+    text = capsys.readouterr().out
+    assert "the planner is not sure" in text and "please type one of 0/1/2/3/4/5" in text
+    ep = json.loads(out.read_text())["episodes"][0]
+    assert [s["decision"] for s in ep["steps"]] == ["help", "halt"] and ep["steps"][0]["action"] == 1
+    assert ep["outcome"] == "helper_halted" and ep["steps"][0]["expert_action"] is None  # no oracle peeking
+
+
 def test_cofine_plan_refuses_a_calibration_for_another_model(tmp_path, monkeypatch, capsys, tiny):
     monkeypatch.setattr(cofine.scoring, "load_model", lambda *a, **k: tiny)
     calib = _calib(tmp_path, 10, model="embedded:gemma")

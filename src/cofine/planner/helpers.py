@@ -44,8 +44,8 @@ class OracleHelper:
 class TerminalHelper:
     """Asks a person: prints the set's actions and reads a number from the set, or "none" to halt."""
 
-    def __init__(self, read: Callable[[str], str] = input, out: TextIO | None = None):
-        self.read = read
+    def __init__(self, read: Callable[[str], str] | None = None, out: TextIO | None = None):
+        self.read = read  # None: the builtin input(), looked up when asking
         self.out = out
 
     def ask(self, request: HelpRequest) -> int | None:
@@ -57,7 +57,7 @@ class TerminalHelper:
         while True:
             try:
                 answer = (
-                    self.read(f"Which action is right? [{choices}, or 'none' to stop the robot]: ")
+                    (self.read or input)(f"Which action is right? [{choices}, or 'none' to stop the robot]: ")
                     .strip()
                     .lower()
                 )
