@@ -8,9 +8,9 @@ model: tiny
 style: compact
 data:
   seed: 0
-  n_train: 12
-  n_cal: 40
-  n_val: 16
+  n_train: 8
+  n_cal: 24  # the smallest M_cal with k <= D at every 1−α of Tables 1-4 (0.96: k = 24)
+  n_val: 12
   n_ood: 8
 methods:
   seeds: [0, 1, 2]
@@ -25,8 +25,7 @@ train:
     lr: 1.0e-3
     epochs: 2
     steps_per_epoch: 2
-  conformal:
-    K: 1
   curriculum: null
 runtime:
   score_batch_size: 32
+  threads: 1  # the tiny model gains nothing from more; robust on a busy machine

@@ -17,9 +17,11 @@ def register(subparsers) -> None:
             "same command again to reuse finished sub-runs. Presets: configs/experiments/<name>.yaml."
         ),
     )
-    p.add_argument("config", help="experiment YAML file, or a preset name (smoke, quick, cpu, paper)")
     p.add_argument(
-        "overrides", nargs="*", metavar="key=value", help="dotted config overrides, e.g. data.n_val=50"
+        "items",
+        nargs=argparse.REMAINDER,
+        metavar="CONFIG|PRESET [key=value ...]",
+        help="experiment YAML file or preset name (smoke, quick, cpu, paper), then dotted overrides, e.g. data.n_val=50",
     )
     p.add_argument("--out", help="run folder (default runs/experiments/<name>)")
     p.add_argument(
@@ -28,11 +30,32 @@ def register(subparsers) -> None:
     p.set_defaults(func=run)
 
 
+def _split(args: argparse.Namespace) -> None:
+    """Options may come after the positionals: re-parse the remainder (argparse stops at the first one)."""
+    from cofine.errors import CofineError
+
+    rest = argparse.ArgumentParser(prog="cofine experiment", add_help=False)
+    rest.add_argument("--out")
+    rest.add_argument("--plan", action="store_true")
+    rest.add_argument("pos", nargs="*")
+    ns, unknown = rest.parse_known_intermixed_args(args.items)
+    if unknown:
+        raise CofineError(f"unknown option {unknown[0]}; see cofine experiment --help")
+    if not ns.pos:
+        raise CofineError(
+            "give an experiment config: a YAML file or a preset name (e.g. cofine experiment smoke)"
+        )
+    args.config, args.overrides = ns.pos[0], ns.pos[1:]
+    args.out = ns.out or args.out
+    args.plan = ns.plan or args.plan
+
+
 def run(args: argparse.Namespace) -> int:
     from cofine.experiments import load_experiment_config, render_table, run_experiment
     from cofine.experiments.config import resolve_model
     from cofine.experiments.plan import plan_subruns
 
+    _split(args)
     cfg = load_experiment_config(args.config, args.overrides)
     out = Path(args.out) if args.out else Path("runs") / "experiments" / cfg.name
     if args.plan:

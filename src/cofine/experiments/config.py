@@ -29,6 +29,9 @@ class DataSection:
     n_ood: int = 80
     families: list[str] | None = None
     horizon_cap: int = 64
+    # M_cal scenarios used for δ *inside* fine-tuning (Alg. 2 lines 2, 5): the first n of M_cal (families
+    # interleaved); null = all of M_cal (the paper). Tables always calibrate on all of M_cal.
+    n_cal_train: int | None = None
 
 
 @dataclass
@@ -64,6 +67,7 @@ class RuntimeSection:
     workers: int = 2
     score_batch_size: int = 16
     device: str | None = None
+    threads: int | None = None  # torch.set_num_threads; null = torch's default (1 helps on a busy machine)
     progress: bool = True
 
 
@@ -134,6 +138,12 @@ def _validate(cfg: ExperimentConfig) -> ExperimentConfig:
     for key in ("n_train", "n_cal", "n_val", "n_ood"):
         if getattr(d, key) < 0 or (key != "n_ood" and getattr(d, key) == 0):
             raise CofineError(f"data.{key} must be positive, got {getattr(d, key)}")
+    if d.n_cal_train is not None and not 0 < d.n_cal_train <= d.n_cal:
+        raise CofineError(
+            f"data.n_cal_train must be in 1..data.n_cal ({d.n_cal}) or null, got {d.n_cal_train}"
+        )
+    if cfg.runtime.threads is not None and cfg.runtime.threads < 1:
+        raise CofineError("runtime.threads must be >= 1 or null")
     if cfg.runtime.workers < 1 or cfg.runtime.score_batch_size < 1:
         raise CofineError("runtime.workers and runtime.score_batch_size must be >= 1")
     return cfg

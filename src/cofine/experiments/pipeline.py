@@ -130,13 +130,13 @@ def run_experiment(
 
         stages = RealStages(cfg)
     try:
-        prepare_out(cfg, out, model)
         speed = getattr(stages, "speed", None)
         steps_fn = getattr(stages, "train_steps", None)
         subruns = plan_subruns(cfg, model, speed, (lambda spec: steps_fn(spec, out)) if steps_fn else None)
         if hasattr(stages, "check"):
-            stages.check(subruns, out)
-        markers = run_plan(subruns, out, stages, progress=cfg.runtime.progress)
+            stages.check(subruns, out)  # bad train.* keys fail before the folder is claimed
+        prepare_out(cfg, out, model)
+        markers = run_plan(subruns, out, stages)  # sweep lines always; runtime.progress = tqdm bars
         models, agg, tables = analyse(cfg, out)
         trained = trained_models(cfg)
         logs = {tm["name"]: analysis.read_log(out / "runs" / tm["name"] / "log.jsonl") for tm in trained}

@@ -1,7 +1,8 @@
 """The sweep of paper §4 as an ordered list of sub-runs (data -> train -> score), same data for all.
 
 Sub-runs (each resumable, each with its own done-marker):
-  data/<split>        train, cal, val from D (babyai) and ood = val from D′ (minicity)   (§4.1, §4.4)
+  data/<split>        train, cal, val from D (babyai) and ood = val from D′ (minicity)   (§4.1, §4.4);
+                      cal_train = the first n_cal_train of cal, for δ inside fine-tuning (optional)
   train/<model>       UA, UI and CoFine(λ) fine-tuned with each seed (Algorithm 2)
   score/<model>       g(·|ℓ) of a model on cal, val and ood (the pre-trained model too)
 Model names follow ``<method>-l<λ>-s<seed>`` (``pretrained`` for the base model).
@@ -17,7 +18,7 @@ from cofine.experiments.config import ExperimentConfig
 
 DATA_SPLITS = ("train", "cal", "val", "ood")
 SCORED_SPLITS = ("cal", "val", "ood")
-STEPS_PER_SCENARIO = 10.0  # rough mean horizon, only for the ETA before anything ran
+STEPS_PER_SCENARIO = 8.5  # rough mean horizon, only for the ETA before anything ran
 
 
 @dataclass
@@ -119,6 +120,12 @@ def plan_subruns(
         spec = _data_spec(cfg, split)
         if spec["n"] > 0:
             subs.append(SubRun("data", split, spec, (), spec["n"] * sp["data_scenario_s"]))
+    cal_for_training = "cal"
+    if cfg.data.n_cal_train is not None and cfg.data.n_cal_train < cfg.data.n_cal:
+        cal_for_training = "cal_train"
+        spec = {"subset_of": "cal", "n": cfg.data.n_cal_train}
+        subs.append(SubRun("data", "cal_train", spec, ("data/cal",), 0.1))
+    n_cal_train = cfg.data.n_cal_train or cfg.data.n_cal
     data_keys = tuple(f"data/{s}" for s in ("cal", "val", "ood") if s in splits)
     n_prompts = STEPS_PER_SCENARIO * sum(_data_spec(cfg, s)["n"] for s in splits)
     score_s = n_prompts * sp["score_prompt_s"]
@@ -142,13 +149,17 @@ def plan_subruns(
             "lambda": tm["lambda"],
             "seed": tm["seed"],
             "alpha": alpha,
+            "cal": cal_for_training,
             "train": cfg.train,
         }
         meta = {k: tm[k] for k in ("method", "lambda", "seed", "group")}
         steps, recal = train_steps(tspec) if train_steps else (100, 1)
         # + δ on M_cal with the current model (Alg. 2 lines 2 and 5), once per K epochs
-        est = steps * sp["train_step_s"] + recal * STEPS_PER_SCENARIO * cfg.data.n_cal * sp["score_prompt_s"]
-        subs.append(SubRun("train", tm["name"], tspec, ("data/train", "data/cal"), est, meta))
+        # (+1: the final δ of the trained model)
+        est = (
+            steps * sp["train_step_s"] + (recal + 1) * STEPS_PER_SCENARIO * n_cal_train * sp["score_prompt_s"]
+        )
+        subs.append(SubRun("train", tm["name"], tspec, ("data/train", f"data/{cal_for_training}"), est, meta))
         sspec = {**base, "adapter": f"runs/{tm['name']}/adapter", "splits": splits}
         subs.append(SubRun("score", tm["name"], sspec, (f"train/{tm['name']}", *data_keys), score_s, meta))
     return subs

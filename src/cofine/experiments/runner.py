@@ -98,10 +98,12 @@ class Progress:
     def say(self, msg: str) -> None:
         print(msg, file=self.stream, flush=True)
 
-    def line(self, i: int, sr: SubRun, what: str) -> str:
+    def line(self, i: int, sr: SubRun, what: str, started: bool = False) -> str:
+        """``[i/N] kind name: what (elapsed, ETA)``; the ETA counts ``sr`` itself while it is starting."""
         n = len(self.subs)
         el = time.monotonic() - self.t0
-        return f"[{i:>{len(str(n))}}/{n}] {sr.kind} {sr.name}: {what} (elapsed {_hms(el)}, ETA {_hms(self.eta(self.subs[i:]))})"
+        eta = self.eta(self.subs[i - 1 if started else i :])
+        return f"[{i:>{len(str(n))}}/{n}] {sr.kind} {sr.name}: {what} (elapsed {_hms(el)}, ETA {_hms(eta)})"
 
 
 def run_plan(subruns: list[SubRun], out: Path, execute: Execute, progress: bool = True) -> dict[str, dict]:
@@ -121,7 +123,7 @@ def run_plan(subruns: list[SubRun], out: Path, execute: Execute, progress: bool 
         missing = [d for d in sr.deps if d not in markers]
         if missing:
             raise CofineError(f"sub-run {sr.key} needs {', '.join(missing)} first; the plan is out of order")
-        prog.say(prog.line(i - 1, sr, f"starting {i}/{len(subruns)}"))
+        prog.say(prog.line(i, sr, "started", started=True))
         t = time.monotonic()
         try:
             summary = execute(sr, out)

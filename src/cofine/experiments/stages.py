@@ -67,7 +67,7 @@ def train_overrides(spec: dict, data_dir: Path, runtime: dict) -> list[str]:
         "model.dtype": spec["dtype"] or "auto",
         "model.device": runtime.get("device"),
         "data.train": str(data_dir / "train.jsonl"),
-        "data.cal": str(data_dir / "cal.jsonl"),
+        "data.cal": str(data_dir / f"{spec.get('cal', 'cal')}.jsonl"),
         "data.style": spec["style"],
         "optim.seed": spec["seed"],
         "method.name": spec["method"],
@@ -107,6 +107,10 @@ class RealStages:
             "workers": cfg.runtime.workers,
             "batch_size": cfg.runtime.score_batch_size,
         }
+        if cfg.runtime.threads is not None:
+            import torch
+
+            torch.set_num_threads(cfg.runtime.threads)
         self.speed = self._speed()
 
     def _speed(self) -> dict[str, float]:
@@ -114,9 +118,9 @@ class RealStages:
 
         model = self.cfg.model
         if model is not None and (model == "tiny" or model.startswith("tiny:")):
-            return {"score_prompt_s": 0.004, "train_step_s": 0.05, "data_scenario_s": 0.03}
+            return {"score_prompt_s": 0.004, "train_step_s": 0.05, "data_scenario_s": 0.005}
         if torch.cuda.is_available():
-            return {"score_prompt_s": 0.01, "train_step_s": 0.15, "data_scenario_s": 0.03}
+            return {"score_prompt_s": 0.01, "train_step_s": 0.15, "data_scenario_s": 0.005}
         per_prompt = 0.08 if self.cfg.style == "compact" else 0.25  # measured orders on a 2-core AMX CPU
         return {
             "score_prompt_s": per_prompt,
@@ -154,6 +158,11 @@ class RealStages:
         from cofine.envs import generate_dataset
 
         s = sr.spec
+        if "subset_of" in s:  # the first n scenarios of another split (families are interleaved)
+            src = read_jsonl(out / "data" / f"{s['subset_of']}.jsonl")[: s["n"]]
+            path = out / "data" / f"{sr.name}.jsonl"
+            write_jsonl(path, src)
+            return {"path": str(path.relative_to(out)), "n": len(src)}
         records, st = generate_dataset(
             s["distribution"],
             s["split"],

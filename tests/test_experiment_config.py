@@ -1,0 +1,102 @@
+"""Experiment configs and presets: bad input gives one clear error naming the key/preset and the fix."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from cofine.cli.main import main
+from cofine.errors import CofineError
+from cofine.experiments import load_experiment_config, presets
+from cofine.experiments.config import diff_keys, resolve_model
+from cofine.experiments.stages import train_overrides
+
+PRESETS = ("smoke", "quick", "cpu", "paper")
+
+
+def test_all_presets_load_and_name_their_command():
+    assert set(PRESETS) <= set(presets())
+    for name in PRESETS:
+        cfg = load_experiment_config(name)
+        assert cfg.name == name
+        from cofine.experiments.config import resolve_config_path
+
+        first = resolve_config_path(name).read_text().splitlines()[0]
+        assert first.startswith("# cofine experiment ") and name in first
+
+
+def test_presets_keep_the_papers_protocol():
+    paper = load_experiment_config("paper")
+    d = paper.data
+    assert (d.n_train, d.n_cal, d.n_val, d.n_ood) == (4000, 400, 400, 80)
+    assert paper.methods.seeds == [0, 1, 2] and paper.methods.cofine_lambdas == [0.1, 0.3, 0.5]
+    assert paper.eval.coverage == 0.95 and paper.eval.table2_coverages == [0.85, 0.90, 0.96]
+    for name in ("quick", "cpu"):
+        assert load_experiment_config(name).style == "compact"
+    assert load_experiment_config("smoke").model == "tiny"
+
+
+def test_unknown_key_and_wrong_type(tmp_path):
+    with pytest.raises(CofineError, match="unknown config key 'data.n_tran'.*valid keys:.*n_train"):
+        load_experiment_config("smoke", ["data.n_tran=5"])
+    with pytest.raises(CofineError, match="'data.n_val' must be an integer"):
+        load_experiment_config("smoke", ["data.n_val=many"])
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("name: x\nmethods:\n  seeds: 3\n")
+    with pytest.raises(CofineError, match="'methods.seeds' must be a list"):
+        load_experiment_config(str(bad))
+
+
+def test_value_checks():
+    with pytest.raises(CofineError, match=r"coverage level 1.5 must be in \(0, 1\)"):
+        load_experiment_config("smoke", ["eval.coverage=1.5"])
+    with pytest.raises(CofineError, match="main_lambda=0.2 must be one of"):
+        load_experiment_config("smoke", ["methods.main_lambda=0.2"])
+    with pytest.raises(CofineError, match="eval.spread"):
+        load_experiment_config("smoke", ["eval.spread=iqr"])
+
+
+def test_unknown_preset_lists_the_presets():
+    with pytest.raises(CofineError, match="unknown experiment preset 'smok'; presets: .*smoke"):
+        load_experiment_config("smok")
+    with pytest.raises(CofineError, match="does not exist"):
+        load_experiment_config("nowhere/x.yaml")
+
+
+def test_cli_reports_errors_on_one_line(capsys):
+    assert main(["experiment", "nosuchpreset"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("cofine: error: unknown experiment preset 'nosuchpreset'") and "\n" not in err
+    assert main(["experiment", "smoke", "data.bogus=1"]) == 2
+    assert "unknown config key 'data.bogus'" in capsys.readouterr().err
+
+
+def test_train_section_cannot_override_what_the_experiment_sets():
+    cfg = load_experiment_config("smoke", ["train.method.name=ui"])
+    spec = {
+        "train": cfg.train,
+        "model": "tiny",
+        "dtype": None,
+        "style": "compact",
+        "seed": 0,
+        "method": "ua",
+        "lambda": 0.0,
+        "alpha": 0.05,
+    }
+    with pytest.raises(CofineError, match="'train.method.name' is set by the experiment.*methods"):
+        train_overrides(spec, Path("d"), {})
+    spec["train"] = {"optim": {"lr": 5e-5, "epochs": 2}, "curriculum": None}
+    ov = train_overrides(spec, Path("d"), {"progress": False})
+    assert "optim.lr=5.0e-05" in ov and "curriculum=null" in ov and "method.name=ua" in ov
+
+
+def test_diff_keys_and_model_resolution(tmp_path):
+    assert diff_keys({"a": {"b": 1, "c": 2}}, {"a": {"b": 1, "c": 3}, "d": 0}) == ["a.c", "d"]
+    assert resolve_model("tiny", "embedded") == ("tiny", None)
+    local = tmp_path / "gemma"
+    local.mkdir()
+    assert resolve_model(str(local), "embedded")[0] == str(local)
+    model, note = resolve_model("no-such-org/no-such-model-xyz", "embedded")
+    assert model == "embedded" and "fallback" in note
+    assert resolve_model("no-such-org/no-such-model-xyz", None) == ("no-such-org/no-such-model-xyz", None)

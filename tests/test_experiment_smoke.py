@@ -1,0 +1,93 @@
+"""`cofine experiment smoke` end to end on the tiny model: all four tables, files, numbers, resume."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from cofine.cli.main import main
+from cofine.conformal import evaluate_sets
+from cofine.scores_file import as_arrays, read_scores
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def smoke(tmp_path_factory):
+    out = tmp_path_factory.mktemp("smoke") / "run"
+    assert main(["experiment", "smoke", "--out", str(out), "runtime.progress=false"]) == 0
+    return out, json.loads((out / "results.json").read_text())
+
+
+def test_files_and_report(smoke):
+    out, res = smoke
+    for split in ("train", "cal", "val", "ood"):
+        assert (out / "data" / f"{split}.jsonl").stat().st_size > 0
+    names = res["run"]["subruns"]
+    assert len(names) == 35  # 4 data + pre-trained score + 15 models x (train, score)
+    for name in ("pretrained", "ua-l0-s2", "ui-s0", "cofine-l0.5-s1"):
+        for split in ("cal", "val", "ood"):
+            header, _ = read_scores(out / "scores" / name / f"{split}.jsonl")
+            assert header["model"] == "tiny:0"
+    assert (out / "runs" / "cofine-l0.1-s0" / "adapter" / "cofine_adapter.json").is_file()
+    report = (out / "REPORT.md").read_text()
+    for part in ("**Table 1.**", "**Table 2.**", "**Table 3.**", "**Table 4.**", "## Appendix A"):
+        assert part in report
+    for fig in res["figures"]:
+        assert (out / fig).stat().st_size > 5000 and f"({fig})" in report
+    assert {"alpha_curves.png", "training_curves.png", "set_size_hist.png"} <= set(res["figures"])
+    assert (out / "config.yaml").is_file() and json.loads((out / "versions.json").read_text())["torch"]
+
+
+def test_numbers_in_range_and_consistent_with_the_scores(smoke):
+    out, res = smoke
+    t1 = res["tables"]["table1"]["rows"]
+    assert [r["label"] for r in t1] == ["Pre-trained", "UA", "UI", "Ours (λ=0.1)"]
+    for r in t1:
+        st = r["stats"]
+        assert 0.0 <= st["set_size"]["mean"] <= 6.0
+        for k in ("help_rate", "coverage", "verification_rate"):
+            assert 0.0 <= st[k]["min"] <= st[k]["mean"] <= st[k]["max"] <= 1.0
+    ours, ua = t1[3]["stats"], t1[1]["stats"]
+    if ua["set_size"]["mean"] > 0:
+        want = (ours["set_size"]["mean"] - ua["set_size"]["mean"]) / ua["set_size"]["mean"] * 100
+        assert t1[3]["rel"]["set_size"] == pytest.approx(want)
+    for name, m in res["models"].items():
+        lvl = m["levels"]["0.95"]
+        _, cal = read_scores(out / "scores" / name / "cal.jsonl")
+        cp, ca, _ = as_arrays(cal)
+        # Algorithm 1 guarantee on M_cal itself: at least k of the D calibration scenarios are covered
+        assert evaluate_sets(cp, ca, lvl["delta"])["coverage"] >= lvl["k"] / lvl["n"] - 1e-12 >= 0.95 - 1e-12
+        _, val = read_scores(out / "scores" / name / "val.jsonl")
+        vp, va, vf = as_arrays(val)
+        again = evaluate_sets(vp, va, lvl["delta"], vf)
+        assert again["help_rate"] == pytest.approx(lvl["val"]["help_rate"])
+        assert again["coverage"] == pytest.approx(lvl["val"]["coverage"])
+        hist = np.asarray(m["set_size_hist"]["val"])
+        assert hist.sum() == again["n_steps"]
+        assert (hist * np.arange(7)).sum() / hist.sum() == pytest.approx(again["set_size"])
+    # Table 2 uses the same models recalibrated: a lower 1−α never gives a larger mean set
+    t2 = {
+        b["coverage_target"]: b["rows"][0]["stats"]["set_size"]["mean"]
+        for b in res["tables"]["table2"]["levels"]
+    }
+    assert t2[0.85] <= t2[0.90] + 1e-12 <= t2[0.96] + 2e-12
+    assert res["tables"]["table4"]["rows"][0]["stats"]["coverage"]["n"] == 3
+
+
+def test_resume_reuses_finished_and_redoes_only_missing_subruns(smoke):
+    out, res = smoke
+    markers = {p.name: p.stat().st_mtime_ns for p in (out / "done").iterdir()}
+    (out / "done" / "score-ua-l0-s1.json").unlink()  # as if killed after training ua-l0-s1 finished
+    (out / "done" / "train-ua-l0-s1.json").unlink()
+    assert main(["experiment", "smoke", "--out", str(out), "runtime.progress=false"]) == 0
+    res2 = json.loads((out / "results.json").read_text())
+    ran = [k for k, v in res2["run"]["subruns"].items() if v["ran"]]
+    assert sorted(ran) == ["score/ua-l0-s1", "train/ua-l0-s1"]
+    for name, mtime in markers.items():
+        if name not in ("score-ua-l0-s1.json", "train-ua-l0-s1.json"):
+            assert (out / "done" / name).stat().st_mtime_ns == mtime  # finished sub-runs untouched
+    assert res2["tables"]["table1"] == res["tables"]["table1"]
+    assert main(["experiment", "smoke", "--out", str(out), "data.n_val=13"]) == 2

@@ -1,0 +1,89 @@
+"""REPORT.md from a hand-made results dict: the four tables, figures that exist, appendices, provenance."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from cofine.config import to_dict
+from cofine.experiments import ExperimentConfig
+from cofine.experiments.analysis import aggregate, build_tables
+from cofine.experiments.report import render_report, write_report
+
+
+def _model(help_rate, ood=True):
+    m = {
+        "set_size": 1 + help_rate,
+        "help_rate": help_rate,
+        "coverage": 0.97,
+        "verification_rate": 1 - 2 * help_rate,
+    }
+    m.update(top1_step_accuracy=0.9, autonomous_success_rate=0.5, empty_step_rate=0.01, n_scenarios=8)
+    fam = {"GoTo": dict(m), "PutNext": {**m, "help_rate": help_rate / 2}}
+    lvl = {"delta": 0.3, "val": {**m, "per_family": fam}}
+    if ood:
+        lvl["ood"] = {**m, "per_family": fam}
+    curve = {
+        "coverage_target": [0.9],
+        "val": {k: [0.1] for k in ("help_rate", "set_size", "coverage", "verification_rate")},
+    }
+    levels = {k: lvl for k in ("0.85", "0.9", "0.95", "0.96")}
+    return {"levels": levels, "curve": curve, "set_size_hist": {"val": [0, 7, 1, 0, 0, 0, 0]}}
+
+
+def _results(ood=True):
+    cfg = ExperimentConfig(name="t")
+    models = {"ua-l0-s0": _model(0.2, ood), "ui-s0": _model(0.9, ood), "cofine-l0.1-s0": _model(0.1, ood)}
+    groups = {"ua": ["ua-l0-s0"], "ui": ["ui-s0"], "cofine-l0.1": ["cofine-l0.1-s0"]}
+    agg = aggregate(models, groups, "std")
+    run = {
+        "command": "cofine experiment t",
+        "date": "2026-01-01T00:00:00+00:00",
+        "machine": "test box",
+        "model_identity": "tiny:0",
+        "model_note": None,
+        "elapsed_s": 12.0,
+        "n_subruns": 2,
+        "n_reused": 1,
+        "subruns": {
+            "data/val": {"elapsed_s": 1.5, "ran": True},
+            "score/ua-l0-s0": {"elapsed_s": 3.0, "ran": False},
+        },
+    }
+    return {
+        "config": to_dict(cfg),
+        "run": run,
+        "tables": build_tables(agg, 0.95, [0.85, 0.9, 0.96], 0.1),
+        "groups": agg,
+    }
+
+
+def test_report_has_tables_figures_and_appendices(tmp_path):
+    figs = {"alpha_curves.png": tmp_path / "alpha_curves.png"}
+    text = render_report(_results(), figs)
+    for part in (
+        "**Table 1.**",
+        "**Table 2.**",
+        "**Table 3.**",
+        "**Table 4.**",
+        "## Appendix A",
+        "## Appendix B",
+    ):
+        assert part in text
+    assert (
+        text.index("**Table 1.**")
+        < text.index("**Table 2.**")
+        < text.index("**Table 3.**")
+        < text.index("**Table 4.**")
+    )
+    assert "![" in text and "(alpha_curves.png)" in text and "training_curves.png" not in text
+    assert "`cofine experiment t`" in text and "test box" in text and "`tiny:0`" in text
+    assert "| UI | **2.900**" not in text  # UI is worse than UA: not bold
+    assert "| UI | 1.900 (+58.33%)" in text
+    assert "| PutNext | CoFine λ=0.1 | 8 |" in text  # per-family appendix rows
+    assert "| score/ua-l0-s0 | 3.0 | reused |" in text
+
+
+def test_report_without_ood_has_no_table4(tmp_path):
+    p = write_report(tmp_path / "REPORT.md", _results(ood=False), {})
+    text = Path(p).read_text()
+    assert "**Table 3.**" in text and "**Table 4.**" not in text and "OOD (D′" not in text
