@@ -22,6 +22,7 @@ FLAG_KEYS = {
     "alpha": "conformal.alpha",
     "device": "model.device",
     "dtype": "model.dtype",
+    "threads": "threads",
 }
 
 
@@ -47,6 +48,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--alpha", type=float, help="1 − coverage level (default 0.05)")
     p.add_argument("--device", help="auto, cpu, cuda, cuda:N")
     p.add_argument("--dtype", choices=["auto", "bf16", "fp32"])
+    p.add_argument("--threads", type=int, help="torch CPU threads (default: torch's choice)")
     p.add_argument("--resume", action="store_true", help="continue the run in RUN_DIR from its last checkpoint")
     p.add_argument("--overwrite", action="store_true", help="replace the run in RUN_DIR")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")

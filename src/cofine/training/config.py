@@ -87,10 +87,11 @@ class TrainConfig:
     conformal: ConformalSection = field(default_factory=ConformalSection)
     curriculum: CurriculumSection = field(default_factory=CurriculumSection)
     progress: bool = True  # tqdm bar (not part of the run's identity)
+    threads: int | None = None  # torch CPU threads; None = torch's default (1 is best on a busy shared CPU)
 
 
 # keys that may differ between a run and its --resume
-VOLATILE_KEYS = ("progress",)
+VOLATILE_KEYS = ("progress", "threads")
 
 
 def _normalise(data: dict) -> dict:
@@ -172,6 +173,8 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         raise CofineError(f"optim.steps_per_epoch must be >= 1 or null (one pass), got {o.steps_per_epoch}")
     if cfg.lora.r <= 0 or not cfg.lora.targets:
         raise CofineError("lora.r must be >= 1 and lora.targets must name at least one module")
+    if cfg.threads is not None and cfg.threads < 1:
+        raise CofineError(f"threads must be >= 1 or null (torch default), got {cfg.threads}")
     if cfg.model.dtype not in ("auto", "bf16", "fp32"):
         raise CofineError(f"model.dtype must be auto, bf16 or fp32, got {cfg.model.dtype!r}")
     from cofine.training.curriculum import check_schedule

@@ -280,6 +280,8 @@ def train(
     if resume and ckpt.is_complete(run_dir):
         ckpt.prepare_run_dir(run_dir, to_dict(cfg), {}, resume=True, overwrite=False)  # config must match
         return run_dir
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
     accel = _accelerator(cfg)
     run = _setup(cfg, run_dir, resume, overwrite, accel)
     bar = _progress(run)

@@ -1,0 +1,124 @@
+"""Training-step benchmark: cofine's step vs a naive step on the same mini-batches (issue 4 §4).
+
+cofine: LoRA (r 16, α 128) on the attention projections, base weights in the scoring layer's
+dtype (bf16 on bf16-capable CPUs) under bf16 autocast, logits of the six option tokens at the
+answer position only (``option_logits``), CoFine loss (eq. 3), Adam.
+naive:  the same LoRA and Adam on an fp32 model, ``model(...).logits`` over the full vocabulary at
+every position, cross-entropy of the answer token at the last position.
+
+Each variant runs in its own subprocess (clean peak RSS) on the same batches (same data, seed).
+
+    python bench/bench_training.py                 # embedded Gemma 3 270M, 8 steps, compact prompts
+    python bench/bench_training.py --steps 4 --style paper --model tiny
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import time
+
+
+def batches(args) -> list[tuple[list[list[int]], list[int]]]:
+    """``args.steps + args.warmup`` mini-batches (token ids, targets) of step pairs, seeded."""
+    import numpy as np
+
+    from cofine.envs import generate_dataset
+    from cofine.scoring import embedded_tokenizer, encode_prompts
+    from cofine.training.data import build_pairs, epoch_batches
+
+    recs, _ = generate_dataset("babyai", "train", args.scenarios, seed=args.seed, workers=1, progress=False)
+    tok = embedded_tokenizer()
+    pairs = build_pairs(recs, args.style, lambda ps: encode_prompts(tok, ps, " "))
+    idx = epoch_batches(np.arange(len(pairs)), args.steps + args.warmup, args.batch_size, args.seed, 1)
+    return [([pairs.input_ids[i] for i in row], [int(pairs.targets[i]) for i in row]) for row in idx]
+
+
+def run_variant(args) -> dict:
+    import torch
+    import torch.nn.functional as F
+
+    from cofine.scoring import load_model, pad_batch
+    from cofine.training.lora import OptionHead, add_lora, autocast
+    from cofine.training.losses import CoFineLoss
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    naive = args.variant == "naive"
+    data = batches(args)
+    loaded = load_model(args.model, dtype="fp32" if naive else None)
+    model = add_lora(loaded.model, 16, 128, 0.0, ["q_proj", "k_proj", "v_proj", "o_proj"], args.seed)
+    model.train()
+    opt = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=5e-5)
+    head = OptionHead(model, loaded.option_ids)
+    loss_fn = CoFineLoss(0.1)
+    pad = loaded.tokenizer.pad_token_id or 0
+    times, tokens = [], 0
+    for step, (seqs, targets) in enumerate(data):
+        ids, mask = pad_batch(seqs, pad)  # (B, T)
+        y = torch.tensor(targets)  # (B,)
+        t0 = time.perf_counter()
+        if naive:
+            logits = model(input_ids=ids, attention_mask=mask).logits  # (B, T, V) full vocabulary
+            last = mask.sum(dim=1) - 1  # (B,)
+            answer = logits[torch.arange(len(seqs)), last]  # (B, V)
+            loss = F.cross_entropy(answer.float(), loaded.option_ids[y])
+        else:
+            with autocast(loaded.device, loaded.dtype):
+                opt_logits = head(ids, mask)  # (B, 6)
+            loss, _ = loss_fn(opt_logits, y, 0.2)
+        loss.backward()
+        opt.step()
+        opt.zero_grad(set_to_none=True)
+        if step >= args.warmup:
+            times.append(time.perf_counter() - t0)
+            tokens += int(mask.sum())
+    secs = sum(times)
+    return {
+        "variant": args.variant,
+        "dtype": str(loaded.dtype),
+        "steps": len(times),
+        "seconds": secs,
+        "examples_per_s": len(times) * args.batch_size / secs,
+        "tokens_per_s": tokens / secs,
+        "seconds_per_step": secs / len(times),
+        "peak_rss_gib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
+    }
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--model", default=None, help="embedded (default), tiny, HF id or folder")
+    p.add_argument("--style", default="compact")
+    p.add_argument("--steps", type=int, default=8)
+    p.add_argument("--warmup", type=int, default=2)
+    p.add_argument("--batch-size", type=int, default=4)
+    p.add_argument("--scenarios", type=int, default=40)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=None, help="torch threads (1 is steadier on a busy CPU)")
+    p.add_argument("--variant", choices=["cofine", "naive"], help=argparse.SUPPRESS)
+    args = p.parse_args()
+    if args.variant:
+        print(json.dumps(run_variant(args)))
+        return
+    results = {}
+    for variant in ("cofine", "naive"):
+        cmd = [sys.executable, __file__, "--variant", variant, *sys.argv[1:]]
+        out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
+        results[variant] = json.loads(out.strip().splitlines()[-1])
+    c, n = results["cofine"], results["naive"]
+    print(f"model {args.model or 'embedded'}, style {args.style}, batch {args.batch_size}, {c['steps']} timed steps "
+          f"(+{args.warmup} warm-up), {os.cpu_count()} CPUs, {args.threads or 'default'} torch threads, "
+          f"load average {os.getloadavg()[0]:.1f}")
+    for r in (c, n):
+        print(f"  {r['variant']:7s} {r['dtype']:15s} {r['examples_per_s']:7.2f} ex/s  {r['tokens_per_s']:8.0f} tok/s  "
+              f"{r['seconds_per_step']:6.2f} s/step  peak RSS {r['peak_rss_gib']:.2f} GiB")
+    print(f"  speed-up cofine / naive: {c['examples_per_s'] / n['examples_per_s']:.2f}x (target >= 4x)")
+
+
+if __name__ == "__main__":
+    main()
