@@ -31,7 +31,9 @@ class ScoreCache:
         try:
             self.dir.mkdir(parents=True, exist_ok=True)
         except OSError as e:
-            raise CofineError(f"cannot create score cache {self.dir}: {e.strerror}; pass a writable --cache") from e
+            raise CofineError(
+                f"cannot create score cache {self.dir}: {e.strerror}; pass a writable --cache"
+            ) from e
         (self.dir / "SETUP.txt").write_text(setup + "\n") if not (self.dir / "SETUP.txt").exists() else None
         self._data: dict[str, np.ndarray] = {}
         self._pending: dict[str, np.ndarray] = {}

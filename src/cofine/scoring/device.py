@@ -41,7 +41,9 @@ def resolve_device(device: str | None) -> torch.device:
     try:
         dev = torch.device(device)
     except (RuntimeError, TypeError):
-        raise CofineError(f"--device {device!r} is not a torch device; use auto, cpu, cuda or cuda:N") from None
+        raise CofineError(
+            f"--device {device!r} is not a torch device; use auto, cpu, cuda or cuda:N"
+        ) from None
     if dev.type == "cuda" and not torch.cuda.is_available():
         raise CofineError(f"--device {device} was asked for but CUDA is not available; use --device cpu")
     return dev

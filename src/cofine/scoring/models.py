@@ -14,6 +14,7 @@ import json
 import os
 import shutil
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -91,7 +92,9 @@ def _convert_gguf(target: Path, sha: str) -> None:
     shutil.rmtree(tmp, ignore_errors=True)
     try:
         tok = AutoTokenizer.from_pretrained(str(gguf.parent), gguf_file=gguf.name)
-        quant = AutoModelForCausalLM.from_pretrained(str(gguf.parent), gguf_file=gguf.name, dtype=torch.float32)
+        quant = AutoModelForCausalLM.from_pretrained(
+            str(gguf.parent), gguf_file=gguf.name, dtype=torch.float32
+        )
         cfg_dict = quant.config.to_dict()
         for key in ("quantization_config", "_model_name_or_path", "dtype", "torch_dtype"):
             cfg_dict.pop(key, None)
@@ -153,7 +156,9 @@ def _looks_like_path(model: str) -> bool:
 def adapter_identity(adapter: Path) -> str:
     h = hashlib.sha256()
     for f in sorted(adapter.iterdir()):
-        if f.is_file() and (f.suffix in {".safetensors", ".bin"} or f.name in {"adapter_config.json", ADAPTER_META}):
+        if f.is_file() and (
+            f.suffix in {".safetensors", ".bin"} or f.name in {"adapter_config.json", ADAPTER_META}
+        ):
             h.update(f.name.encode())
             h.update(f.read_bytes())
     return f"adapter:{adapter.resolve().name}@{h.hexdigest()[:12]}"
@@ -188,32 +193,51 @@ def check_option_tokens(tokenizer, answer_prefix: str = " ", probe: str = PROBE_
 # ---------------------------------------------------------------- adapters
 
 
-def _apply_adapter(model: torch.nn.Module, adapter: str, base_identity: str, merge: bool):
-    """Load a LoRA adapter saved by ``cofine train`` (peft files + cofine_adapter.json) onto ``model``."""
-    from peft import PeftModel
-
+def _check_adapter(adapter: str, base_identity: str) -> Path:
+    """Validate an adapter folder (peft files + cofine_adapter.json) against the base model's identity."""
     path = Path(adapter).expanduser()
     if not path.is_dir():
-        raise CofineError(f"adapter {adapter} does not exist or is not a folder; pass the folder `cofine train` wrote")
+        raise CofineError(
+            f"adapter {adapter} does not exist or is not a folder; pass the folder `cofine train` wrote"
+        )
     if not (path / "adapter_config.json").is_file():
-        raise CofineError(f"adapter {adapter} has no adapter_config.json; pass a folder saved by `cofine train`")
-    meta: dict = {}
-    if (path / ADAPTER_META).is_file():
-        try:
-            meta = json.loads((path / ADAPTER_META).read_text())
-        except json.JSONDecodeError:
-            raise CofineError(f"{path / ADAPTER_META} is not valid JSON; re-save the adapter") from None
-        trained_for = meta.get("base_model")
-        if trained_for and trained_for != base_identity:
-            raise CofineError(
-                f"adapter {adapter} was trained for base model {trained_for}, not {base_identity}; "
-                f"pass --model {_model_arg(trained_for)}"
-            )
+        raise CofineError(
+            f"adapter {adapter} has no adapter_config.json; pass a folder saved by `cofine train`"
+        )
+    meta = _adapter_meta(path)
+    trained_for = meta.get("base_model")
+    if trained_for and trained_for != base_identity:
+        raise CofineError(
+            f"adapter {adapter} was trained for base model {trained_for}, not {base_identity}; "
+            f"pass --model {_model_arg(trained_for)}"
+        )
+    return path
+
+
+def _adapter_meta(path: Path) -> dict:
+    if not (path / ADAPTER_META).is_file():
+        return {}
+    try:
+        meta = json.loads((path / ADAPTER_META).read_text())
+    except json.JSONDecodeError:
+        raise CofineError(f"{path / ADAPTER_META} is not valid JSON; re-save the adapter") from None
+    if not isinstance(meta, dict):
+        raise CofineError(f"{path / ADAPTER_META} is not a JSON object; re-save the adapter")
+    return meta
+
+
+def _apply_adapter(model: torch.nn.Module, path: Path, base_identity: str, merge: bool):
+    """Apply a checked LoRA adapter to the fp32 base model; merge it into the weights unless ``merge=False``."""
+    from peft import PeftModel
+
     try:
         peft_model = PeftModel.from_pretrained(model, str(path), is_trainable=not merge)
     except (RuntimeError, ValueError, KeyError) as e:
-        raise CofineError(f"adapter {adapter} does not fit model {base_identity} ({e}); pass the matching --model") from e
-    return (peft_model.merge_and_unload() if merge else peft_model), meta
+        first = str(e).splitlines()[0] if str(e) else type(e).__name__
+        raise CofineError(
+            f"adapter {path} does not fit model {base_identity} ({first}); pass the matching --model"
+        ) from None
+    return (peft_model.merge_and_unload() if merge else peft_model), _adapter_meta(path)
 
 
 def _model_arg(identity: str) -> str:
@@ -229,32 +253,67 @@ def _model_arg(identity: str) -> str:
 # ---------------------------------------------------------------- load_model
 
 
-def _from_pretrained(model: str) -> tuple[object, object, str]:
-    """Tokenizer, fp32 model and identity for a local folder or a Hugging Face id."""
-    from transformers import AutoModelForCausalLM
+@dataclass
+class _Source:
+    """Where a model comes from, known before any weights are read."""
+
+    identity: str
+    tokenizer: object
+    model_type: str
+    build: Callable[[], torch.nn.Module]  # -> fp32 model
+
+
+def _hub_or_local(model: str) -> _Source:
+    """A local HF folder or a Hugging Face id (config and tokenizer read, weights not yet)."""
+    from transformers import AutoConfig, AutoModelForCausalLM
 
     local = Path(model).expanduser()
     if local.exists():
         if not (local / "config.json").is_file():
             raise CofineError(f"model path {model} has no config.json; pass a Hugging Face model folder")
-        identity = f"local:{local.resolve().name}@{_fingerprint_dir(local)}"
-        src = str(local)
+        identity, src = f"local:{local.resolve().name}@{_fingerprint_dir(local)}", str(local)
     elif _looks_like_path(model):
-        raise CofineError(f"model path {model} does not exist; pass an existing folder, a Hugging Face id or 'embedded'")
+        raise CofineError(
+            f"model path {model} does not exist; pass an existing folder, a Hugging Face id or 'embedded'"
+        )
     else:
-        src, identity = model, f"hf:{model}"
+        identity, src = f"hf:{model}", model
     try:
+        config = AutoConfig.from_pretrained(src)
         tok = load_tokenizer(src)
-        net = AutoModelForCausalLM.from_pretrained(src, dtype=torch.float32)
-    except OSError as e:
+    except (OSError, ValueError) as e:
         raise CofineError(
             f"cannot load model {model} ({str(e).splitlines()[0]}); pass a local folder or a Hugging Face id that is "
             "already in the local cache (the first download needs network)"
         ) from None
-    commit = getattr(net.config, "_commit_hash", None)
+    commit = getattr(config, "_commit_hash", None)
     if identity.startswith("hf:") and commit:
         identity += f"@{commit[:12]}"
-    return tok, net, identity
+    return _Source(
+        identity,
+        tok,
+        config.model_type,
+        lambda: AutoModelForCausalLM.from_pretrained(src, dtype=torch.float32),
+    )
+
+
+def _source(name: str) -> _Source:
+    from transformers import AutoModelForCausalLM
+
+    if name == EMBEDDED:
+        folder = str(embedded_dir())
+        return _Source(
+            embedded_identity(),
+            load_tokenizer(folder),
+            "gemma3_text",
+            lambda: AutoModelForCausalLM.from_pretrained(folder, dtype=torch.float32),
+        )
+    if name == "tiny" or name.startswith("tiny:"):
+        from cofine.scoring.tiny import build_tiny, parse_tiny
+
+        seed = parse_tiny(name)
+        return _Source(f"tiny:{seed}", embedded_tokenizer(), "gemma3_text", lambda: build_tiny(seed))
+    return _hub_or_local(name)
 
 
 def load_model(
@@ -270,38 +329,39 @@ def load_model(
 
     Weights are loaded in fp32, the adapter (if any) is applied and merged, and the result is cast to
     the resolved dtype (bf16 on bf16-capable CPUs/GPUs). Pass ``dtype="fp32"`` for fp32 master weights
-    (training); ``merge_adapter=False`` keeps a trainable ``PeftModel``.
+    (training); ``merge_adapter=False`` keeps a trainable ``PeftModel`` (adapter weights stay fp32).
+    Bad input (missing path, fp16 Gemma, multi-token options, foreign adapter) fails before weights load.
     """
-    from transformers import AutoModelForCausalLM
-
     name = EMBEDDED if model in (None, "", EMBEDDED) else model
     dev = resolve_device(device)
-    if name == EMBEDDED:
-        folder = embedded_dir()
-        tok = load_tokenizer(str(folder))
-        net = AutoModelForCausalLM.from_pretrained(str(folder), dtype=torch.float32)
-        identity = embedded_identity()
-    elif name == "tiny" or name.startswith("tiny:"):
-        from cofine.scoring.tiny import build_tiny, parse_tiny
-
-        seed = parse_tiny(name)
-        tok, net, identity = embedded_tokenizer(), build_tiny(seed), f"tiny:{seed}"
-    else:
-        tok, net, identity = _from_pretrained(name)
-    torch_dtype = resolve_dtype(dtype, dev, getattr(net.config, "model_type", ""))
-    option_ids = check_option_tokens(tok, answer_prefix)
+    src = _source(name)
+    torch_dtype = resolve_dtype(dtype, dev, src.model_type)
+    option_ids = check_option_tokens(src.tokenizer, answer_prefix)
+    adapter_path = _check_adapter(adapter, src.identity) if adapter else None
+    net = src.build()
     meta: dict = {}
     adapter_id = None
-    if adapter:
-        net, meta = _apply_adapter(net, adapter, identity, merge_adapter)
-        adapter_id = adapter_identity(Path(adapter).expanduser())
-    if adapter and not merge_adapter:
+    if adapter_path is not None:
+        net, meta = _apply_adapter(net, adapter_path, src.identity, merge_adapter)
+        adapter_id = adapter_identity(adapter_path)
+    if adapter_path is not None and not merge_adapter:
         net = _cast_base(net, dev, torch_dtype)
     else:
         net = net.to(device=dev, dtype=torch_dtype)
     net.eval()
     max_len = int(getattr(net.config, "max_position_embeddings", 0) or 32768)
-    return LoadedModel(net, tok, identity, adapter_id, dev, torch_dtype, option_ids.to(dev), answer_prefix, max_len, meta)
+    return LoadedModel(
+        net,
+        src.tokenizer,
+        src.identity,
+        adapter_id,
+        dev,
+        torch_dtype,
+        option_ids.to(dev),
+        answer_prefix,
+        max_len,
+        meta,
+    )
 
 
 def _cast_base(peft_model, dev: torch.device, dtype: torch.dtype):

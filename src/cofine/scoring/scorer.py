@@ -19,7 +19,7 @@ from cofine.actions import NUM_ACTIONS
 from cofine.scoring.cache import ScoreCache
 from cofine.scoring.models import LoadedModel
 from cofine.scoring.options import check_lengths, encode_prompts, length_batches, option_logits, pad_batch
-from cofine.scoring.shard import Shard, gather_rows
+from cofine.scoring.shard import Shard, common_keys, gather_rows
 
 
 class Scorer:
@@ -33,7 +33,8 @@ class Scorer:
         progress: bool = True,
         cache_dir: str | None = None,
         shard: Shard | None = None,
-        flush_every: int = 20,
+        flush_every: int = 10,
+        compile: bool = False,
     ):
         self.loaded = loaded
         self.batch_size = batch_size
@@ -44,6 +45,9 @@ class Scorer:
         self.cache = ScoreCache(cache_dir, self.setup_key()) if cache_dir else None
         tok = loaded.tokenizer
         self.pad_id = tok.pad_token_id if tok.pad_token_id is not None else 0
+        # torch.compile fuses the many small elementwise ops (RMSNorm, RoPE, GELU) that dominate CPU
+        # time at this model size; it costs minutes of compilation once per shape family
+        self._logits = torch.compile(option_logits, dynamic=True) if compile else option_logits
 
     def setup_key(self) -> str:
         """Everything besides the prompt that changes a score (the cache key)."""
@@ -52,7 +56,7 @@ class Scorer:
 
     def _run_batch(self, seqs: list[list[int]]) -> np.ndarray:
         ids, mask = pad_batch(seqs, self.pad_id, self.loaded.device)  # (B, T), (B, T)
-        logits = option_logits(self.loaded.model, ids, mask, self.loaded.option_ids)  # (B, 6)
+        logits = self._logits(self.loaded.model, ids, mask, self.loaded.option_ids)  # (B, 6)
         return torch.softmax(logits.float(), dim=-1).cpu().numpy()  # (B, 6)
 
     def score_prompts(self, prompts: Sequence[str], labels: Sequence[str] | None = None) -> np.ndarray:
@@ -61,13 +65,12 @@ class Scorer:
         out = np.full((n, NUM_ACTIONS), np.nan, dtype=np.float32)  # (N, 6)
         todo = list(range(n))
         if self.cache is not None:
-            todo = []
-            for i, p in enumerate(prompts):
-                hit = self.cache.get(p)
-                if hit is None:
-                    todo.append(i)
-                else:
-                    out[i] = hit
+            hits = {i: row for i, p in enumerate(prompts) if (row := self.cache.get(p)) is not None}
+            # every process must plan the same batches: use only hits that all processes see
+            cached = common_keys(set(hits), self.shard)
+            for i in cached:
+                out[i] = hits[i]
+            todo = [i for i in range(n) if i not in cached]
         seqs = encode_prompts(self.loaded.tokenizer, [prompts[i] for i in todo], self.loaded.answer_prefix)
         lengths = [len(s) for s in seqs]
         check_lengths(lengths, self.loaded.max_length, [labels[i] for i in todo] if labels else None)
@@ -81,20 +84,24 @@ class Scorer:
             disable=not self.progress or not self.shard.is_main,
             dynamic_ncols=True,
         )
-        with torch.inference_mode(), bar:
-            for bi, batch in enumerate(mine, 1):
-                probs = self._run_batch([seqs[j] for j in batch])  # (B, 6)
-                for j, row in zip(batch, probs, strict=True):
-                    done[todo[j]] = row
-                    if self.cache is not None:
-                        self.cache.put(prompts[todo[j]], row)
-                if self.cache is not None and bi % self.flush_every == 0:
-                    self.cache.flush()
-                bar.update(len(batch))
-        if self.cache is not None:
-            self.cache.flush()
+        try:
+            with torch.inference_mode(), bar:
+                for bi, batch in enumerate(mine, 1):
+                    probs = self._run_batch([seqs[j] for j in batch])  # (B, 6)
+                    for j, row in zip(batch, probs, strict=True):
+                        done[todo[j]] = row
+                        if self.cache is not None:
+                            self.cache.put(prompts[todo[j]], row)
+                    if self.cache is not None and bi % self.flush_every == 0:
+                        self.cache.flush()
+                    bar.update(len(batch))
+        finally:  # keep what was scored, also on Ctrl-C or an error, so a re-run resumes
+            if self.cache is not None:
+                self.cache.flush()
         for i, row in gather_rows(done, self.shard).items():
             out[i] = row
+        if np.isnan(out).any():  # a bug, not bad input: every prompt must have been scored somewhere
+            raise RuntimeError(f"{int(np.isnan(out).any(axis=1).sum())} prompts were not scored by any process")
         return out
 
     def score_dataset(self, records: Sequence[Mapping], style: str = "paper") -> list[np.ndarray]:

@@ -14,6 +14,14 @@ from typing import TypeVar
 T = TypeVar("T")
 
 
+def _state():
+    """accelerate's process state; on a machine without CUDA it must be told to use CPU (gloo)."""
+    import torch
+    from accelerate import PartialState
+
+    return PartialState(cpu=not torch.cuda.is_available())
+
+
 @dataclass(frozen=True)
 class Shard:
     """This process's place among ``world`` scoring processes."""
@@ -30,9 +38,7 @@ class Shard:
         """Join the launcher's process group (gloo on CPU, NCCL on GPU) when ``WORLD_SIZE`` > 1."""
         if int(os.environ.get("WORLD_SIZE", "1")) <= 1:
             return cls.single()
-        from accelerate import PartialState
-
-        state = PartialState()
+        state = _state()
         return cls(state.process_index, state.num_processes)
 
     @property
@@ -48,9 +54,7 @@ def device_for(shard: Shard) -> str | None:
     """The accelerator device of this process under a multi-process launch (``None`` = default policy)."""
     if shard.world <= 1:
         return None
-    from accelerate import PartialState
-
-    dev = PartialState().device
+    dev = _state().device
     return str(dev) if dev.type == "cuda" else None
 
 
@@ -66,8 +70,16 @@ def gather_rows(rows: dict[int, T], shard: Shard) -> dict[int, T]:
     return merged
 
 
+def common_keys(keys: set[int], shard: Shard) -> set[int]:
+    """The keys every process holds (identity for a single process)."""
+    if shard.world <= 1:
+        return keys
+    from accelerate.utils import gather_object
+
+    parts = gather_object([sorted(keys)])
+    return set.intersection(*(set(p) for p in parts))
+
+
 def barrier(shard: Shard) -> None:
     if shard.world > 1:
-        from accelerate import PartialState
-
-        PartialState().wait_for_everyone()
+        _state().wait_for_everyone()

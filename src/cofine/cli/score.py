@@ -1,0 +1,126 @@
+"""`cofine score DATASET --out SCORES`: g(· | ℓ(t)) for every step of every scenario (paper §2, eq. 1).
+
+Under ``accelerate launch --num_processes N`` (or ``torchrun``) the prompts are sharded across the
+processes and rank 0 writes the same file a single process would. A killed run resumes: scored
+prompts are kept in ``--cache`` (default: a hidden folder beside ``--out``, removed on success).
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+import time
+from pathlib import Path
+
+from cofine.errors import CofineError
+from cofine.io import read_jsonl, sha256_file, versions
+
+DATASET_KEYS = ("id", "mission", "steps", "actions")
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    from cofine.prompts import prompt_styles
+
+    p = subparsers.add_parser(
+        "score",
+        help="score every step of a scenario dataset with the LLM (g(a|l) over the six options)",
+        description="Writes per-step softmax probabilities over the option tokens 0..5 at the answer position "
+        "(docs/contracts.md, scores file). Shards across processes under `accelerate launch`.",
+    )
+    p.add_argument(
+        "dataset", metavar="DATASET", help="scenario dataset (JSON Lines from `cofine data generate`)"
+    )
+    p.add_argument("--out", required=True, metavar="SCORES", help="scores file to write (JSON Lines)")
+    p.add_argument(
+        "--model", default=None, help="'embedded' (default: Gemma 3 270M), 'tiny[:SEED]', a folder or HF id"
+    )
+    p.add_argument(
+        "--adapter", default=None, metavar="DIR", help="LoRA adapter folder saved by `cofine train`"
+    )
+    p.add_argument(
+        "--style", default=prompt_styles()[0], choices=prompt_styles(), help="prompt observation style"
+    )
+    p.add_argument("--batch-size", type=int, default=16, help="prompts per forward pass (default 16)")
+    p.add_argument(
+        "--max-tokens", type=int, default=16384, help="padded tokens per batch at most (default 16384)"
+    )
+    p.add_argument("--device", default=None, help="auto (default), cpu, cuda or cuda:N")
+    p.add_argument("--dtype", default="auto", choices=["auto", "bf16", "fp32", "fp16"], help="weight dtype")
+    p.add_argument("--cache", default=None, metavar="DIR", help="keep scores of prompts here and reuse them")
+    p.add_argument("--compile", action="store_true", help="torch.compile the scorer (faster on long runs)")
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    p.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
+    p.set_defaults(func=run)
+
+
+def read_dataset(path: str | Path) -> list[dict]:
+    """Read a scenario dataset, failing on an empty file or records lacking the contract's keys."""
+    records = read_jsonl(path)
+    if not records:
+        raise CofineError(f"dataset {path} has no scenarios; generate one with `cofine data generate`")
+    for i, rec in enumerate(records, 1):
+        missing = [k for k in DATASET_KEYS if k not in rec]
+        if missing:
+            raise CofineError(
+                f"{path}:{i} lacks {', '.join(missing)}; it is not a cofine scenario dataset, regenerate it"
+            )
+        if len(rec["steps"]) != len(rec["actions"]) or not rec["actions"]:
+            raise CofineError(
+                f"{path}:{i} has {len(rec['steps'])} steps but {len(rec['actions'])} actions; regenerate it"
+            )
+    return records
+
+
+def run(args: argparse.Namespace) -> int:
+    from cofine.prompts import check_style
+    from cofine.scores_file import write_scores
+    from cofine.scoring import Scorer, Shard, load_model
+    from cofine.scoring.shard import barrier, device_for
+
+    out = Path(args.out)
+    if out.exists() and not args.overwrite:
+        raise CofineError(f"{out} already exists; pass --overwrite to replace it or choose another --out")
+    check_style(args.style)
+    records = read_dataset(args.dataset)
+    shard = Shard.from_env()
+    loaded = load_model(args.model, args.adapter, args.device or device_for(shard), args.dtype)
+    resume_dir = out.parent / f".{out.name}.partial"
+    scorer = Scorer(
+        loaded,
+        batch_size=args.batch_size,
+        max_tokens_per_batch=args.max_tokens,
+        progress=not args.no_progress,
+        cache_dir=args.cache or str(resume_dir),
+        shard=shard,
+        compile=args.compile,
+    )
+    t0 = time.perf_counter()
+    probs = scorer.score_dataset(records, args.style)
+    elapsed = time.perf_counter() - t0
+    if shard.is_main:
+        header = {
+            "model": loaded.identity,
+            "adapter": loaded.adapter_identity,
+            "prompt_style": args.style,
+            "dataset": str(args.dataset),
+            "dataset_sha256": sha256_file(args.dataset),
+            "dtype": loaded.dtype_name,
+            "answer_prefix": loaded.answer_prefix,
+            "versions": versions(),
+        }
+        rows = [
+            {"id": r["id"], "family": r.get("family"), "actions": r["actions"], "probs": p}
+            for r, p in zip(records, probs, strict=True)
+        ]
+        write_scores(out, header, rows, overwrite=args.overwrite)
+        n = sum(len(p) for p in probs)
+        print(
+            f"scored {len(rows)} scenarios ({n} prompts) with {loaded.identity} [{loaded.dtype_name}, "
+            f"{loaded.device}, {shard.world} process(es)] in {elapsed:.1f}s -> {out}",
+            file=sys.stderr,
+        )
+    barrier(shard)
+    if shard.is_main and not args.cache:
+        shutil.rmtree(resume_dir, ignore_errors=True)
+    return 0

@@ -1,0 +1,43 @@
+"""Shared pytest fixtures: the real Gemma 3 tokenizer and the tiny random-weight model (session-scoped).
+
+The first session converts the embedded GGUF into the HF-format cache once (≈45 s); later sessions
+load the tokenizer in a couple of seconds. The real 270M model is only loaded by ``@pytest.mark.model``
+tests through the ``embedded`` fixture.
+"""
+
+from __future__ import annotations
+
+import os
+
+# idle OpenMP threads must sleep, not spin: on a shared CPU spinning threads slow torch 4-70x
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import pytest  # noqa: E402
+import torch  # noqa: E402
+
+# CPU time is shared: keep tests to the default thread count but never oversubscribe
+torch.set_num_threads(min(torch.get_num_threads(), 2))
+
+
+@pytest.fixture(scope="session")
+def tokenizer():
+    """The real Gemma 3 tokenizer of the embedded model (from the cofine model cache)."""
+    from cofine.scoring import embedded_tokenizer
+
+    return embedded_tokenizer()
+
+
+@pytest.fixture(scope="session")
+def tiny(tokenizer):
+    """LoadedModel of the tiny Gemma 3 (seed 0, fp32 weights, CPU) with the real tokenizer."""
+    from cofine.scoring import load_model
+
+    return load_model("tiny:0", device="cpu", dtype="fp32")
+
+
+@pytest.fixture(scope="session")
+def embedded():
+    """LoadedModel of the real embedded Gemma 3 270M (only for @pytest.mark.model tests)."""
+    from cofine.scoring import load_model
+
+    return load_model(device="cpu")
