@@ -150,3 +150,18 @@ def test_nan_loss_stops_and_keeps_last_checkpoint(datasets, tmp_path, monkeypatc
     assert json.loads((run / "checkpoint" / "latest.json").read_text())["epoch"] == 1
     assert (run / "checkpoint" / "epoch-0001" / "trainable.pt").is_file()
     assert not (run / "adapter").exists() and len(read_jsonl(run / "log.jsonl")) == 1
+
+
+def test_add_lora_freezes_base_and_keeps_fp32_adapter():
+    from cofine.scoring import build_tiny
+    from cofine.training.lora import add_lora, trainable_parameters
+
+    model = build_tiny(0).to(torch.bfloat16)
+    peft_model = add_lora(model, 4, 8, 0.0, ["q_proj", "v_proj"], seed=0)
+    train = trainable_parameters(peft_model)
+    names = [n for n, p in peft_model.named_parameters() if p.requires_grad]
+    assert train and all(p.dtype == torch.float32 for p in train)
+    assert all("lora_" in n and ("q_proj" in n or "v_proj" in n) for n in names)
+    assert all(p.dtype == torch.bfloat16 for n, p in peft_model.named_parameters() if not p.requires_grad)
+    with pytest.raises(CofineError, match="lora.targets \\['qkv'\\] are not modules"):
+        add_lora(build_tiny(0), 4, 8, 0.0, ["qkv"], seed=0)

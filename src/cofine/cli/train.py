@@ -88,6 +88,10 @@ def run(args: argparse.Namespace) -> int:
     config, overrides = split_items(args.items)
     cfg = load_train_config(config, flag_overrides(args) + overrides)
     run_dir = train(cfg, Path(args.out), resume=args.resume, overwrite=args.overwrite)
+    from accelerate import PartialState
+
+    if not PartialState().is_main_process:
+        return 0
     cal = json.loads((run_dir / "calibration.json").read_text())
     m = cal.get("cal_metrics", {})
     print(
