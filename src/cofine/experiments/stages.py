@@ -35,6 +35,7 @@ RESERVED_TRAIN_KEYS = {
     "method.lambda": "methods.cofine_lambdas / methods.ui_lambda",
     "conformal.alpha": "eval.coverage",
     "progress": "runtime.progress",
+    "threads": "runtime.threads",
 }
 
 
@@ -73,6 +74,7 @@ def train_overrides(spec: dict, data_dir: Path, runtime: dict) -> list[str]:
         "method.name": spec["method"],
         "conformal.alpha": spec["alpha"],
         "progress": bool(runtime.get("progress", True)),
+        "threads": runtime.get("threads"),
     }
     if spec["lambda"] is not None:
         own["method.lambda"] = spec["lambda"]
@@ -106,6 +108,7 @@ class RealStages:
             "progress": cfg.runtime.progress,
             "workers": cfg.runtime.workers,
             "batch_size": cfg.runtime.score_batch_size,
+            "threads": cfg.runtime.threads,
         }
         if cfg.runtime.threads is not None:
             import torch
@@ -121,11 +124,12 @@ class RealStages:
             return {"score_prompt_s": 0.004, "train_step_s": 0.05, "data_scenario_s": 0.005}
         if torch.cuda.is_available():
             return {"score_prompt_s": 0.01, "train_step_s": 0.15, "data_scenario_s": 0.005}
-        per_prompt = 0.08 if self.cfg.style == "compact" else 0.25  # measured orders on a 2-core AMX CPU
+        # measured on the 2-core AMX CPU, idle, 2 threads, embedded 270M, batch 4 (compact ~160 tokens)
+        compact = self.cfg.style == "compact"
         return {
-            "score_prompt_s": per_prompt,
-            "train_step_s": 1.9 * per_prompt / 0.08,
-            "data_scenario_s": 0.05,
+            "score_prompt_s": 0.06 if compact else 0.2,
+            "train_step_s": 1.0 if compact else 3.0,
+            "data_scenario_s": 0.005,
         }
 
     # ------------------------------------------------------------ planning helpers
@@ -139,8 +143,12 @@ class RealStages:
         """(optimizer steps, δ recalibrations) of a training sub-run, for the ETA."""
         t = self.train_config(spec, out)
         per_epoch = t.optim.steps_per_epoch
-        if per_epoch is None:
-            per_epoch = math.ceil(self.cfg.data.n_train * STEPS_PER_SCENARIO / t.optim.batch_size)
+        if per_epoch is None:  # one pass over the phase's pool: ~ one family's pairs + retained ones
+            pairs = self.cfg.data.n_train * STEPS_PER_SCENARIO
+            c = t.curriculum
+            if c.enabled:
+                pairs = pairs / len(c.families) + sum(c.retain) / len(c.retain)
+            per_epoch = math.ceil(pairs / t.optim.batch_size)
         return t.optim.epochs * per_epoch, math.ceil(t.optim.epochs / t.conformal.K)
 
     def check(self, subruns: list[SubRun], out: Path) -> None:
