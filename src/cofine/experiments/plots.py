@@ -15,8 +15,30 @@ import numpy as np  # noqa: E402
 
 from cofine.io import atomic_open  # noqa: E402
 
-LOG_KEYS = ("loss", "ce", "cp", "ui", "delta", "train_acc", "cal_acc", "cal_set_size")
-LOG_KEY_LABELS = {"loss": "total loss", "ce": "L_CE", "cp": "L_CP", "ui": "L_UI (ConfTr)", "delta": "δ"}
+LOG_KEYS = ("loss", "ce", "cp", "ui", "delta", "train_acc", "cal_top1", "cal_set_size")
+LOG_KEY_LABELS = {
+    "loss": "total loss",
+    "ce": "L_CE",
+    "cp": "L_CP",
+    "ui": "L_UI (ConfTr)",
+    "delta": "δ (Alg. 1 on M_cal)",
+    "train_acc": "train top-1 accuracy",
+    "cal_top1": "M_cal top-1 accuracy (at recalibration)",
+    "cal_set_size": "M_cal mean set size (at recalibration)",
+}
+
+
+def _flat_log(rows: list[dict]) -> list[dict]:
+    """log.jsonl rows with the nested recalibration metrics (``cal``) lifted to cal_top1 / cal_set_size."""
+    out = []
+    for r in rows:
+        f = dict(r)
+        cal = r.get("cal")
+        if isinstance(cal, dict):
+            f["cal_top1"] = cal.get("top1_step_accuracy")
+            f["cal_set_size"] = cal.get("set_size")
+        out.append(f)
+    return out
 
 
 def label_of(group: str) -> str:
@@ -25,9 +47,24 @@ def label_of(group: str) -> str:
     return {"pretrained": "Pre-trained", "ua": "UA", "ui": "UI"}.get(group, group)
 
 
+def _order(group: str) -> tuple[int, float]:
+    fixed = {"pretrained": 0, "ua": 1, "ui": 2}
+    if group in fixed:
+        return fixed[group], 0.0
+    try:
+        return 3, float(group.split("-l", 1)[1])
+    except (IndexError, ValueError):
+        return 4, 0.0
+
+
 def _colors(groups: Sequence[str]) -> dict[str, tuple]:
+    """One colour per method, the same in every figure (pre-trained, UA, UI, then CoFine by λ)."""
     cmap = plt.get_cmap("tab10")
-    return {g: cmap(i % 10) for i, g in enumerate(groups)}
+    palette = {"pretrained": cmap(7), "ua": cmap(1), "ui": cmap(2)}
+    cof = sorted((g for g in groups if g not in palette), key=_order)
+    for i, g in enumerate(cof):
+        palette[g] = cmap([0, 3, 4, 9, 5, 6, 8][i % 7])
+    return {g: palette[g] for g in groups}
 
 
 def _save(fig: plt.Figure, path: Path) -> Path:
@@ -68,10 +105,11 @@ def plot_alpha_curves(agg: dict, path: Path, main_level: float) -> Path:
 
 def plot_training_curves(logs: dict[str, list[dict]], groups: dict[str, str], path: Path) -> Path | None:
     """Loss terms and δ per epoch of every fine-tuning run (one line per run, colour = method)."""
+    logs = {name: _flat_log(rows) for name, rows in logs.items()}
     keys = [k for k in LOG_KEYS if any(k in r and _num(r[k]) for rs in logs.values() for r in rs)]
     if not keys:
         return None
-    order = sorted(set(groups.values()))
+    order = sorted(set(groups.values()), key=_order)
     col = _colors(order)
     ncol = min(3, len(keys))
     nrow = (len(keys) + ncol - 1) // ncol
@@ -99,6 +137,7 @@ def plot_training_curves(logs: dict[str, list[dict]], groups: dict[str, str], pa
         ax.legend(fontsize=8)
     for ax in list(axes.flat)[len(keys) :]:
         ax.axis("off")
+    fig.tight_layout()
     return _save(fig, path)
 
 

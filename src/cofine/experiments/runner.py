@@ -84,9 +84,10 @@ class Progress:
         self.real_done[sr.kind] = self.real_done.get(sr.kind, 0.0) + elapsed
 
     def eta(self, remaining: list[SubRun]) -> float:
-        """Remaining a-priori cost, rescaled per kind by measured/estimated time (all kinds if none ran)."""
+        """Remaining a-priori cost, rescaled per kind by measured/estimated time (kinds not yet run: by
+        the overall ratio once >= 30 s of estimated work ran, else as estimated)."""
         est, real = sum(self.est_done.values()), sum(self.real_done.values())
-        overall = real / est if est > 0 else 1.0
+        overall = real / est if est >= 30.0 else 1.0  # a few seconds of data say little about training
         total = 0.0
         for s in remaining:
             if marker_path(self.out, s).is_file():
