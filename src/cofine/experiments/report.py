@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from cofine.experiments.analysis import TABLE_METRICS, level_key
+from cofine.experiments.paper_reference import PAPER_NOTE, PAPER_TABLE1
 from cofine.experiments.plots import label_of
 from cofine.experiments.tables import COLUMNS, EXTRA_COLUMNS, _md, fmt_cell, render_table
 from cofine.io import atomic_write_text
@@ -81,6 +82,14 @@ def render_report(results: dict, figures: dict[str, Path]) -> str:
     ]
     t = results["tables"]
     lines.append(render_table("table1", t["table1"], cov, d["n_val"]))
+    lines += [
+        "For comparison, the paper's Table 1 (published numbers, not computed here):",
+        "",
+        PAPER_TABLE1,
+        "",
+        f"_{PAPER_NOTE}_",
+        "",
+    ]
     lines.append(render_table("table2", t["table2"], cov, d["n_val"]))
     lines.append(render_table("table3", t["table3"], cov, d["n_val"]))
     if "table4" in t:
