@@ -73,9 +73,8 @@ def calibrate_delta(loaded, records: list[dict], cfg: TrainConfig, accel) -> tup
     was_training = loaded.model.training
     loaded.model.eval()
     shard = Shard(accel.process_index, accel.num_processes)
-    probs = Scorer(loaded, batch_size=cfg.conformal.batch_size, progress=False, shard=shard).score_dataset(
-        records, cfg.data.style
-    )
+    scorer = Scorer(loaded, batch_size=cfg.conformal.batch_size, progress=cfg.progress, shard=shard)
+    probs = scorer.score_dataset(records, cfg.data.style)  # list of (H_i, 6)
     loaded.model.train(was_training)
     actions = [np.asarray(r["actions"]) for r in records]
     with warnings.catch_warnings():
