@@ -100,3 +100,12 @@ def test_diff_keys_and_model_resolution(tmp_path):
     model, note = resolve_model("no-such-org/no-such-model-xyz", "embedded")
     assert model == "embedded" and "fallback" in note
     assert resolve_model("no-such-org/no-such-model-xyz", None) == ("no-such-org/no-such-model-xyz", None)
+
+
+def test_cli_plan_accepts_options_before_and_after_overrides(capsys, tmp_path):
+    assert main(["experiment", "smoke", "--plan", "--out", str(tmp_path / "o"), "methods.seeds=[0]"]) == 0
+    out = capsys.readouterr().out
+    assert "train/ua-l0-s0" in out and "train/ua-l0-s1" not in out and "a-priori estimate" in out
+    assert not (tmp_path / "o").exists()  # --plan runs nothing
+    assert main(["experiment", "--plan", "smoke", "data.n_val=5"]) == 0
+    assert main(["experiment", "smoke", "--bogus"]) == 2

@@ -27,7 +27,7 @@ def register(subparsers) -> None:
     p.add_argument(
         "--plan", action="store_true", help="print the sub-runs and the a-priori time estimate, run nothing"
     )
-    p.set_defaults(func=run)
+    p.set_defaults(func=run, parser=p)
 
 
 def _split(args: argparse.Namespace) -> None:
@@ -39,6 +39,9 @@ def _split(args: argparse.Namespace) -> None:
     rest.add_argument("--plan", action="store_true")
     rest.add_argument("pos", nargs="*")
     ns, unknown = rest.parse_known_intermixed_args(args.items)
+    if any(u in ("-h", "--help") for u in unknown):
+        args.parser.print_help()
+        raise SystemExit(0)
     if unknown:
         raise CofineError(f"unknown option {unknown[0]}; see cofine experiment --help")
     if not ns.pos:
