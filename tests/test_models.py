@@ -112,15 +112,27 @@ def test_local_folder_without_config(tmp_path):
         load_model(str(tmp_path))
 
 
-def test_local_folder_model_and_identity(tmp_path, tokenizer, tiny):
+def test_local_folder_model_and_identity(tmp_path, tokenizer, tiny, monkeypatch):
+    from cofine.scoring import models
+
     folder = tmp_path / "my-tiny"
     build_tiny(0).save_pretrained(folder)
-    tokenizer.save_pretrained(folder)
+    monkeypatch.setattr(models, "load_tokenizer", lambda src: tokenizer)  # skip saving/reloading 33 MB
     lm = load_model(str(folder), dtype="fp32")
     assert lm.identity.startswith("local:my-tiny@") and len(lm.identity.split("@")[1]) == 12
     probs = Scorer(lm, progress=False).score_prompts(["Goal: go.\nAction:"])
     ref = Scorer(tiny, progress=False).score_prompts(["Goal: go.\nAction:"])
     np.testing.assert_allclose(probs, ref, atol=1e-6)
+    (folder / "config.json").write_text((folder / "config.json").read_text().replace("}", ', "x": 1}', 1))
+    assert load_model(str(folder), dtype="fp32").identity != lm.identity  # content-based identity
+
+
+def test_unfetchable_hub_id(monkeypatch):
+    import huggingface_hub.constants
+
+    monkeypatch.setattr(huggingface_hub.constants, "HF_HUB_OFFLINE", True)
+    with pytest.raises(CofineError, match="cannot load model no-such-org/no-such-model .*local cache"):
+        load_model("no-such-org/no-such-model")
 
 
 def test_embedded_identity_names_gguf_sha():

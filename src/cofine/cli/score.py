@@ -43,7 +43,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--batch-size", type=int, default=16, help="prompts per forward pass (default 16)")
     p.add_argument(
-        "--max-tokens", type=int, default=16384, help="padded tokens per batch at most (default 16384)"
+        "--max-tokens",
+        type=int,
+        default=None,
+        help="padded tokens per batch at most (default: 2048 on CPU, 32768 on GPU)",
     )
     p.add_argument("--device", default=None, help="auto (default), cpu, cuda or cuda:N")
     p.add_argument("--dtype", default="auto", choices=["auto", "bf16", "fp32", "fp16"], help="weight dtype")

@@ -21,6 +21,16 @@ from cofine.scoring.models import LoadedModel
 from cofine.scoring.options import check_lengths, encode_prompts, length_batches, option_logits, pad_batch
 from cofine.scoring.shard import Shard, common_keys, gather_rows
 
+# padded tokens per batch when not given: on CPU the elementwise ops (RMSNorm, GELU, RoPE) are
+# memory-bound and ~2k-token batches stay in cache (measured 1.6x faster than 16 x 570 tokens here);
+# a GPU wants large batches
+CPU_TOKEN_BUDGET = 2048
+GPU_TOKEN_BUDGET = 32768
+
+
+def default_token_budget(device: torch.device) -> int:
+    return GPU_TOKEN_BUDGET if device.type == "cuda" else CPU_TOKEN_BUDGET
+
 
 class Scorer:
     """Scores prompts with a ``LoadedModel``; optional on-disk cache and process sharding."""
@@ -29,7 +39,7 @@ class Scorer:
         self,
         loaded: LoadedModel,
         batch_size: int = 16,
-        max_tokens_per_batch: int | None = 16384,
+        max_tokens_per_batch: int | None = None,
         progress: bool = True,
         cache_dir: str | None = None,
         shard: Shard | None = None,
@@ -38,7 +48,7 @@ class Scorer:
     ):
         self.loaded = loaded
         self.batch_size = batch_size
-        self.max_tokens = max_tokens_per_batch
+        self.max_tokens = max_tokens_per_batch or default_token_budget(loaded.device)
         self.progress = progress
         self.shard = shard or Shard.single()
         self.flush_every = flush_every
@@ -46,7 +56,10 @@ class Scorer:
         tok = loaded.tokenizer
         self.pad_id = tok.pad_token_id if tok.pad_token_id is not None else 0
         # torch.compile fuses the many small elementwise ops (RMSNorm, RoPE, GELU) that dominate CPU
-        # time at this model size; it costs minutes of compilation once per shape family
+        # time at this model size, and with inductor's `freezing` pre-packs the (fixed) weights for
+        # oneDNN; it costs minutes of compilation once. Only for fixed weights: frozen constants would
+        # go stale if the model were trained afterwards.
+        self.compile = compile
         self._logits = torch.compile(option_logits, dynamic=True) if compile else option_logits
 
     def setup_key(self) -> str:
@@ -56,7 +69,13 @@ class Scorer:
 
     def _run_batch(self, seqs: list[list[int]]) -> np.ndarray:
         ids, mask = pad_batch(seqs, self.pad_id, self.loaded.device)  # (B, T), (B, T)
-        logits = self._logits(self.loaded.model, ids, mask, self.loaded.option_ids)  # (B, 6)
+        if self.compile:
+            import torch._inductor.config as inductor_config
+
+            with inductor_config.patch(freezing=True):
+                logits = self._logits(self.loaded.model, ids, mask, self.loaded.option_ids)  # (B, 6)
+        else:
+            logits = self._logits(self.loaded.model, ids, mask, self.loaded.option_ids)  # (B, 6)
         return torch.softmax(logits.float(), dim=-1).cpu().numpy()  # (B, 6)
 
     def score_prompts(self, prompts: Sequence[str], labels: Sequence[str] | None = None) -> np.ndarray:
@@ -101,7 +120,9 @@ class Scorer:
         for i, row in gather_rows(done, self.shard).items():
             out[i] = row
         if np.isnan(out).any():  # a bug, not bad input: every prompt must have been scored somewhere
-            raise RuntimeError(f"{int(np.isnan(out).any(axis=1).sum())} prompts were not scored by any process")
+            raise RuntimeError(
+                f"{int(np.isnan(out).any(axis=1).sum())} prompts were not scored by any process"
+            )
         return out
 
     def score_dataset(self, records: Sequence[Mapping], style: str = "paper") -> list[np.ndarray]:
