@@ -90,10 +90,13 @@ def spread_note(rows: Sequence[dict]) -> str:
     n = max((r.get("n_seeds", 1) for r in rows), default=1)
     sp = rows[0]["stats"]["set_size"].get("spread", "std") if rows else "std"
     what = "± sample std (ddof=1)" if sp == "std" else "[min–max]"
-    return (
-        f"Mean over {n} seed{'s' if n != 1 else ''}, {what} across seeds (rates: percentage points); "
-        "in parentheses the relative change against UA, (x − UA) / UA; bold = better than UA"
+    seeds = (
+        f"Mean over {n} seeds, {what} across seeds (rates: percentage points)"
+        + ("; rows without a spread have one seed" if min(r.get("n_seeds", 1) for r in rows) == 1 else "")
+        if n > 1
+        else "One seed per method (no spread)"
     )
+    return f"{seeds}; in parentheses the relative change against UA, (x − UA) / UA; bold = better than UA"
 
 
 CAPTIONS = {
