@@ -7,7 +7,9 @@
 #   scoring: 3 models x (100 cal + 100 val scenarios x ~8.5 steps + 40 OOD x ~5.6) ≈ 3 x 1,920 prompts ≈ 6 min
 #   training: 2 runs x (200 steps + 3 δ on 40 M_cal scenarios) ≈ 2 x 4.7 min ≈ 9.5 min
 #   + data (< 5 s) + first-use conversion of the embedded GGUF (≈ 45 s, once) ≈ 16 min in all.
-# On a machine shared with other jobs add runtime.threads=1 (steadier) and expect it to take longer.
+# On a machine shared with other jobs add runtime.threads=1 (steadier) and expect it to take longer:
+# measured here with ~5 other jobs running (load 5-9, runtime.threads=1) it took 56 min (scoring
+# 6.5-9.7 min per model, training 14-18 min per run); top-1 step accuracy went 11% -> 57%.
 name: quick
 model: embedded
 style: compact

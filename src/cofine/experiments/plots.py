@@ -94,6 +94,10 @@ def plot_alpha_curves(agg: dict, path: Path, main_level: float) -> Path:
             )
         if m == "coverage":
             ax.plot(x, x, "k--", lw=1, label="target 1−α")
+        if scale == 100.0:
+            ax.set_ylim(bottom=min(ax.get_ylim()[0], 0.0 if m == "help_rate" else 50.0), top=101.0)
+        else:
+            ax.set_ylim(0.0, 6.1)
         ax.axvline(100 * main_level, color="grey", ls=":", lw=1)
         ax.set_xlabel("1−α (%)")
         ax.set_ylabel(title + (" (%)" if scale == 100.0 else ""))
