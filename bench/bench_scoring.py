@@ -108,7 +108,8 @@ def main() -> None:
         "cofine-fp32": Scorer(exact, args.batch_size, progress=False),
     }
     if not args.no_compile:
-        contenders["cofine-compiled"] = Scorer(loaded, args.batch_size, progress=False, compile=True)
+        # its own copy: compile=True compiles the decoder layers in place
+        contenders["cofine-compiled"] = Scorer(load_model(), args.batch_size, progress=False, compile=True)
     for name, sc in contenders.items():  # warm-up (one-time allocation; compilation for --compile)
         t = time.perf_counter()
         sc.score_prompts(prompts[: args.batch_size])

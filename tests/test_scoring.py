@@ -157,3 +157,13 @@ def test_shards_split_batches_deterministically():
     parts = [Shard(r, 2).take(batches) for r in range(2)]
     assert parts == [[[0, 1], [3, 4], [6]], [[2], [5]]]
     assert Shard.single().take(batches) == batches and Shard.single().is_main and not Shard(1, 2).is_main
+
+
+@pytest.mark.slow
+def test_compiled_scorer_matches_eager(tokenizer, tiny):
+    from cofine.scoring import load_model
+
+    compiled = load_model("tiny:0", dtype="fp32")
+    got = Scorer(compiled, progress=False, compile=True).score_prompts(PROMPTS)
+    assert all(getattr(layer, "_cofine_compiled", False) for layer in compiled.model.model.layers)
+    np.testing.assert_allclose(got, Scorer(tiny, progress=False).score_prompts(PROMPTS), atol=1e-5)

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from cofine.errors import CofineError
-from cofine.io import atomic_open
+from cofine.io import atomic_open, atomic_write_text
 
 
 def prompt_key(prompt: str) -> str:
@@ -34,7 +34,8 @@ class ScoreCache:
             raise CofineError(
                 f"cannot create score cache {self.dir}: {e.strerror}; pass a writable --cache"
             ) from e
-        (self.dir / "SETUP.txt").write_text(setup + "\n") if not (self.dir / "SETUP.txt").exists() else None
+        if not (self.dir / "SETUP.txt").exists():  # human-readable note of what the folder holds
+            atomic_write_text(self.dir / "SETUP.txt", setup + "\n")
         self._data: dict[str, np.ndarray] = {}
         self._pending: dict[str, np.ndarray] = {}
         self._load()

@@ -16,6 +16,7 @@ import torch
 from tqdm.auto import tqdm
 
 from cofine.actions import NUM_ACTIONS
+from cofine.errors import CofineError
 from cofine.scoring.cache import ScoreCache
 from cofine.scoring.models import LoadedModel
 from cofine.scoring.options import check_lengths, encode_prompts, length_batches, option_logits, pad_batch
@@ -30,6 +31,22 @@ GPU_TOKEN_BUDGET = 32768
 
 def default_token_budget(device: torch.device) -> int:
     return GPU_TOKEN_BUDGET if device.type == "cuda" else CPU_TOKEN_BUDGET
+
+
+def compile_decoder_layers(model: torch.nn.Module) -> None:
+    """``torch.compile`` each decoder layer in place ("regional" compilation).
+
+    It fuses the elementwise ops that dominate CPU time at this model size (measured 1.4-1.5x here);
+    the layers share one compiled graph, so compiling costs ~40 s instead of minutes for the whole
+    model. Weights stay ordinary parameters, so the model can still be trained afterwards.
+    """
+    layers = getattr(model.get_decoder(), "layers", None)
+    if layers is None:
+        raise CofineError(f"{type(model).__name__} has no decoder layers to compile; drop --compile")
+    for layer in layers:
+        if not getattr(layer, "_cofine_compiled", False):
+            layer.compile(dynamic=True)
+            layer._cofine_compiled = True
 
 
 class Scorer:
@@ -55,12 +72,8 @@ class Scorer:
         self.cache = ScoreCache(cache_dir, self.setup_key()) if cache_dir else None
         tok = loaded.tokenizer
         self.pad_id = tok.pad_token_id if tok.pad_token_id is not None else 0
-        # torch.compile fuses the many small elementwise ops (RMSNorm, RoPE, GELU) that dominate CPU
-        # time at this model size, and with inductor's `freezing` pre-packs the (fixed) weights for
-        # oneDNN; it costs minutes of compilation once. Only for fixed weights: frozen constants would
-        # go stale if the model were trained afterwards.
-        self.compile = compile
-        self._logits = torch.compile(option_logits, dynamic=True) if compile else option_logits
+        if compile:
+            compile_decoder_layers(loaded.model)
 
     def setup_key(self) -> str:
         """Everything besides the prompt that changes a score (the cache key)."""
@@ -69,13 +82,7 @@ class Scorer:
 
     def _run_batch(self, seqs: list[list[int]]) -> np.ndarray:
         ids, mask = pad_batch(seqs, self.pad_id, self.loaded.device)  # (B, T), (B, T)
-        if self.compile:
-            import torch._inductor.config as inductor_config
-
-            with inductor_config.patch(freezing=True):
-                logits = self._logits(self.loaded.model, ids, mask, self.loaded.option_ids)  # (B, 6)
-        else:
-            logits = self._logits(self.loaded.model, ids, mask, self.loaded.option_ids)  # (B, 6)
+        logits = option_logits(self.loaded.model, ids, mask, self.loaded.option_ids)  # (B, 6)
         return torch.softmax(logits.float(), dim=-1).cpu().numpy()  # (B, 6)
 
     def score_prompts(self, prompts: Sequence[str], labels: Sequence[str] | None = None) -> np.ndarray:
