@@ -4,7 +4,12 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
+
+# Spinning OpenMP workers made torch 4-70x slower on a shared 2-core CPU (docs/scoring.md); must be
+# set before torch is imported. An explicit user setting wins.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 from cofine import __version__
 from cofine.errors import CofineError
