@@ -121,18 +121,22 @@ def _merge(base: dict, top: dict) -> dict:
     return out
 
 
+def read_yaml_mapping(path: str | Path, where: str = "configs/") -> dict:
+    """The top-level mapping of YAML file ``path``; a missing, malformed or non-mapping file is a CofineError."""
+    p = Path(path)
+    if not p.is_file():
+        raise CofineError(f"config file {p} does not exist; give a YAML file (see {where})")
+    try:
+        data = yaml.safe_load(p.read_text()) or {}
+    except yaml.YAMLError as e:
+        raise CofineError(f"config file {p} is not valid YAML: {e}") from None
+    if not isinstance(data, dict):
+        raise CofineError(f"config file {p} must hold a mapping at the top level")
+    return data
+
+
 def load_config(cls: type[T], path: str | Path | None = None, overrides: list[str] | None = None) -> T:
     """Defaults of ``cls`` <- YAML file ``path`` <- dotted ``overrides``, validated."""
-    data: dict = {}
-    if path is not None:
-        p = Path(path)
-        if not p.is_file():
-            raise CofineError(f"config file {p} does not exist; give a YAML file (see configs/)")
-        try:
-            data = yaml.safe_load(p.read_text()) or {}
-        except yaml.YAMLError as e:
-            raise CofineError(f"config file {p} is not valid YAML: {e}") from None
-        if not isinstance(data, dict):
-            raise CofineError(f"config file {p} must hold a mapping at the top level")
+    data = read_yaml_mapping(path) if path is not None else {}
     apply_overrides(data, overrides or [])
     return from_dict(cls, _merge(_defaults(cls), data))

@@ -13,9 +13,7 @@ import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import yaml
-
-from cofine.config import _merge, apply_overrides, from_dict, to_dict
+from cofine.config import _merge, apply_overrides, from_dict, read_yaml_mapping, to_dict
 from cofine.errors import CofineError
 
 FAMILIES = ("GoTo", "PickUp", "PickUpThenGoTo", "PutNext")
@@ -108,17 +106,7 @@ def _normalise(data: dict) -> dict:
 
 def load_train_config(path: str | Path | None = None, overrides: list[str] | None = None) -> TrainConfig:
     """Defaults ← YAML ``path`` ← ``overrides`` (``a.b=value``), validated (see :func:`validate`)."""
-    data: dict = {}
-    if path is not None:
-        p = Path(path)
-        if not p.is_file():
-            raise CofineError(f"config file {p} does not exist; give a YAML file (see configs/train/)")
-        try:
-            data = yaml.safe_load(p.read_text()) or {}
-        except yaml.YAMLError as e:
-            raise CofineError(f"config file {p} is not valid YAML: {e}") from None
-        if not isinstance(data, dict):
-            raise CofineError(f"config file {p} must hold a mapping at the top level")
+    data = read_yaml_mapping(path, "configs/train/") if path is not None else {}
     _normalise(data)
     apply_overrides(data, [_alias_override(o) for o in overrides or []])
     _normalise(data)
