@@ -37,6 +37,12 @@ def test_defaults_yaml_and_overrides(tmp_path):
     assert to_dict(cfg)["optim"]["batch_size"] == 8
 
 
+def test_exponent_without_dot_is_a_float():
+    assert load_config(Cfg, None, ["optim.lr=1e-4"]).optim.lr == pytest.approx(1e-4)
+    with pytest.raises(CofineError, match="optim.lr.*number"):
+        load_config(Cfg, None, ["optim.lr=fast"])
+
+
 def test_int_is_accepted_for_float_but_not_the_reverse():
     assert load_config(Cfg, None, ["optim.lr=1"]).optim.lr == 1.0
     with pytest.raises(CofineError, match="optim.batch_size.*integer"):

@@ -46,6 +46,11 @@ def _check_type(value: Any, tp: Any, key: str) -> Any:
             raise CofineError(f"config key '{key}' must be a mapping, got {value!r}")
         return dict(value)
     if tp is float:
+        if isinstance(value, str):  # PyYAML reads 1e-4 (no dot) as a string
+            try:
+                value = float(value)
+            except ValueError:
+                pass
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise CofineError(f"config key '{key}' must be a number, got {value!r}")
         return float(value)
