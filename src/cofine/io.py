@@ -63,25 +63,30 @@ def write_jsonl(path: str | Path, records: Iterable[dict], overwrite: bool = Tru
     return n
 
 
+def iter_jsonl(path: str | Path, fix: str = "regenerate it") -> Iterator[tuple[int, Any]]:
+    """(line number, parsed value) for each non-blank line; malformed JSON names file:line and ``fix``."""
+    with Path(path).open(encoding="utf-8") as f:
+        for lineno, line in enumerate(f, 1):
+            if not line.strip():
+                continue
+            try:
+                yield lineno, json.loads(line)
+            except json.JSONDecodeError as e:
+                raise CofineError(
+                    f"{path}:{lineno} is not valid JSON ({e.msg}); the file is malformed or truncated, {fix}"
+                ) from None
+
+
 def read_jsonl(path: str | Path) -> list[dict]:
     """Read a JSON Lines file, failing with the file and line number on malformed input."""
     path = Path(path)
     if not path.is_file():
         raise CofineError(f"{path} does not exist or is not a file; give the path of a JSON Lines file")
     out: list[dict] = []
-    with path.open(encoding="utf-8") as f:
-        for lineno, line in enumerate(f, 1):
-            if not line.strip():
-                continue
-            try:
-                rec = json.loads(line)
-            except json.JSONDecodeError as e:
-                raise CofineError(
-                    f"{path}:{lineno} is not valid JSON ({e.msg}); the file is malformed or truncated, regenerate it"
-                ) from None
-            if not isinstance(rec, dict):
-                raise CofineError(f"{path}:{lineno} is not a JSON object; regenerate the file")
-            out.append(rec)
+    for lineno, rec in iter_jsonl(path):
+        if not isinstance(rec, dict):
+            raise CofineError(f"{path}:{lineno} is not a JSON object; regenerate the file")
+        out.append(rec)
     return out
 
 

@@ -16,7 +16,7 @@ import numpy as np
 
 from cofine.actions import NUM_ACTIONS
 from cofine.errors import CofineError
-from cofine.io import atomic_open, sha256_file
+from cofine.io import atomic_open, iter_jsonl, sha256_file
 
 KIND = "cofine-scores"
 SCHEMA = 1
@@ -89,27 +89,16 @@ def read_scores(path: str | Path) -> tuple[dict, list[dict]]:
         )
     header: dict | None = None
     records: list[dict] = []
-    with path.open(encoding="utf-8") as f:
-        for lineno, line in enumerate(f, 1):
-            if not line.strip():
-                continue
-            where = f"{path}:{lineno}"
-            try:
-                obj = json.loads(line)
-            except json.JSONDecodeError as e:
-                raise CofineError(
-                    f"{where} is not valid JSON ({e.msg}); the file is truncated or malformed, {_FIX}"
-                ) from None
-            if header is None:
-                if not isinstance(obj, dict) or obj.get("kind") != KIND:
-                    raise CofineError(
-                        f"{where}: not a cofine scores file (header kind must be '{KIND}'); {_FIX}"
-                    )
-                if obj.get("schema") != SCHEMA:
-                    raise CofineError(f"{where}: scores schema {obj.get('schema')!r} is not {SCHEMA}; {_FIX}")
-                header = obj
-                continue
-            records.append(_check_record(obj, where))
+    for lineno, obj in iter_jsonl(path, _FIX):
+        where = f"{path}:{lineno}"
+        if header is None:
+            if not isinstance(obj, dict) or obj.get("kind") != KIND:
+                raise CofineError(f"{where}: not a cofine scores file (header kind must be '{KIND}'); {_FIX}")
+            if obj.get("schema") != SCHEMA:
+                raise CofineError(f"{where}: scores schema {obj.get('schema')!r} is not {SCHEMA}; {_FIX}")
+            header = obj
+            continue
+        records.append(_check_record(obj, where))
     if header is None:
         raise CofineError(f"scores file {path} is empty; {_FIX}")
     n = header.get("n_scenarios")
