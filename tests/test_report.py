@@ -87,3 +87,51 @@ def test_report_without_ood_has_no_table4(tmp_path):
     p = write_report(tmp_path / "REPORT.md", _results(ood=False), {})
     text = Path(p).read_text()
     assert "**Table 3.**" in text and "**Table 4.**" not in text and "OOD (D′" not in text
+
+
+def test_readme_block_comes_from_results_and_replaces_only_the_block():
+    from cofine.errors import CofineError
+    from cofine.experiments.report import (
+        README_BEGIN,
+        README_END,
+        render_readme_results,
+        replace_readme_block,
+    )
+
+    res = _results()
+    block = render_readme_results(res, "runs/x")
+    assert block.startswith(README_BEGIN) and block.endswith(README_END)
+    assert "cofine experiment t" in block and "test box" in block and "2026-01-01" in block
+    # Ours' help rate 0.1 and UA's 0.2 from the hand-made results, and the paper's UA row, are both there.
+    assert "10.0%" in block and "20.0%" in block and "| UA | 1.138 | 12.7%" in block
+    readme = f"# T\n\nintro\n\n{README_BEGIN}\nold numbers\n{README_END}\n\nafter\n"
+    new = replace_readme_block(readme, block)
+    assert "old numbers" not in new and new.startswith("# T\n\nintro\n\n") and new.endswith("\n\nafter\n")
+    assert replace_readme_block(new, block) == new  # idempotent
+    try:
+        replace_readme_block("# no markers\n", block)
+    except CofineError as e:
+        assert "results:begin" in str(e)
+    else:
+        raise AssertionError("a README without markers must be refused")
+
+
+def test_readme_results_script_writes_block_and_refuses_missing_run(tmp_path, capsys):
+    import importlib.util
+    import json
+
+    spec = importlib.util.spec_from_file_location("readme_results", Path("scripts/readme_results.py"))
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    from cofine.experiments.report import README_BEGIN, README_END
+
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "results.json").write_text(json.dumps(_results()))
+    readme = tmp_path / "README.md"
+    readme.write_text(f"top\n{README_BEGIN}\n{README_END}\n")
+    assert mod.main([str(run), str(readme)]) == 0
+    assert "test box" in readme.read_text() and readme.read_text().startswith("top\n")
+    before = readme.read_text()
+    assert mod.main([str(tmp_path / "nope"), str(readme)]) == 2
+    assert "results.json not found" in capsys.readouterr().err and readme.read_text() == before

@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from cofine.cli.main import build_parser, main
+from cofine.cli.main import build_parser, main, parse_args
 from cofine.cli.train import flag_overrides, split_items
 from cofine.errors import CofineError
 from cofine.io import read_jsonl, write_jsonl
@@ -42,6 +42,13 @@ def test_flags_map_to_config_keys(tmp_path):
     assert cfg.progress is False
     with pytest.raises(CofineError, match="at most one CONFIG.yaml"):
         split_items(["a.yaml", "b.yaml"])
+
+
+def test_overrides_may_follow_options(tmp_path):
+    args = parse_args(["train", "configs/train/default.yaml", "--out", str(tmp_path), "optim.lr=1e-4", "seed=3"])
+    assert split_items(args.items) == ("configs/train/default.yaml", ["optim.lr=1e-4", "seed=3"])
+    with pytest.raises(SystemExit):  # an unknown option is still refused
+        parse_args(["train", "--out", str(tmp_path), "--no-such-flag"])
 
 
 @pytest.mark.parametrize(

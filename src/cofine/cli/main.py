@@ -33,9 +33,24 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv: list[str] | None = None) -> int:
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    """Parse the command line; key=value items after an option join the command's positional list.
+
+    argparse collects a positional list only up to the first option, so `cofine train x.yaml --out D a=1`
+    would leave `a=1` over as an unrecognized argument.
+    """
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, extra = parser.parse_known_args(argv)
+    if extra:
+        if isinstance(getattr(args, "items", None), list) and not any(e.startswith("-") for e in extra):
+            args.items += extra
+        else:
+            parser.error(f"unrecognized arguments: {' '.join(extra)}")
+    return args
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
     try:
         rc = args.func(args)
     except CofineError as e:

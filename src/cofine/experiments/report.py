@@ -139,9 +139,68 @@ def render_report(results: dict, figures: dict[str, Path]) -> str:
     return "\n".join(lines)
 
 
+README_BEGIN = "<!-- results:begin -->"
+README_END = "<!-- results:end -->"
+
+
+def render_readme_results(results: dict, run_dir: str) -> str:
+    """The README's results block: the run's Table 1 with its provenance, next to the paper's Table 1.
+
+    Everything here comes from ``results`` (the run's results.json) so the README never holds typed-in
+    numbers; ``scripts/readme_results.py`` writes it between ``README_BEGIN`` and ``README_END``.
+    """
+    cfg, info = results["config"], results["run"]
+    d = cfg["data"]
+    total_s = sum(v["elapsed_s"] for v in info["subruns"].values())
+    return "\n".join(
+        [
+            README_BEGIN,
+            f"<!-- written by `python scripts/readme_results.py {run_dir}` from {run_dir}/results.json; "
+            "do not edit by hand -->",
+            "",
+            f"- command: `{info['command']}`",
+            f"- date: {info['date']}; machine: {info['machine']}",
+            f"- model: `{info['model_identity']}`; prompt style `{cfg['style']}`; D train {d['n_train']} / cal "
+            f"{d['n_cal']} / val {d['n_val']} scenarios, D′ {d['n_ood']}; seeds {cfg['methods']['seeds']}",
+            f"- compute: {total_s / 60:.0f} min summed over {info['n_subruns']} sub-runs; all four tables, "
+            f"plots and per-family numbers in `{run_dir}/REPORT.md`",
+            "",
+            render_table("table1", results["tables"]["table1"], cfg["eval"]["coverage"], d["n_val"]),
+            "The paper's Table 1 (published numbers, not computed here):",
+            "",
+            PAPER_TABLE1,
+            "",
+            f"_{PAPER_NOTE}_",
+            README_END,
+        ]
+    )
+
+
+def replace_readme_block(readme: str, block: str) -> str:
+    """``readme`` with the text between the results markers (markers included) replaced by ``block``."""
+    from cofine.errors import CofineError
+
+    i, j = readme.find(README_BEGIN), readme.find(README_END)
+    if i < 0 or j < i:
+        raise CofineError(
+            f"the README has no results block: add a line {README_BEGIN} and a later line {README_END} "
+            "where the results should go"
+        )
+    return readme[:i] + block + readme[j + len(README_END) :]
+
+
 def write_report(path: Path, results: dict, figures: dict[str, Path]) -> Path:
     atomic_write_text(path, render_report(results, figures))
     return path
 
 
-__all__ = ["FIGURES", "TABLE_METRICS", "render_report", "write_report"]
+__all__ = [
+    "FIGURES",
+    "README_BEGIN",
+    "README_END",
+    "TABLE_METRICS",
+    "render_readme_results",
+    "render_report",
+    "replace_readme_block",
+    "write_report",
+]
