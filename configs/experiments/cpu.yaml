@@ -1,15 +1,18 @@
 # cofine experiment cpu
 #
 # All four tables of §4 with the embedded Gemma 3 270M at the largest scale that fits in <= 120 min on
-# a 2-core CPU. Measured on this 2-core AMX CPU (idle, 2 torch threads, compact prompts ~160 tokens):
-# scoring ≈ 0.06 s/prompt, a LoRA step (batch 4) ≈ 1.0 s (1.35 s with one thread), δ inside training
-# ≈ 0.07 s/prompt, model load ≈ 5 s. Budget:
-#   training: 11 runs (UA, UI, CoFine λ=0.1 x 3 seeds; λ=0.3, 0.5 x 1 seed) x (250 steps ≈ 250 s
-#             + 3 δ on 40 M_cal scenarios ≈ 72 s + load) ≈ 11 x 5.5 min ≈ 61 min
-#   scoring: 12 models x (120 cal + 120 val x ~8.5 steps + 80 OOD x ~5.6 ≈ 2,490 prompts ≈ 2.5 min) ≈ 30 min
-#   ≈ 91 min in all, leaving ~25% headroom. Why these sizes: 3 seeds for the Table 1/2/4 methods as in
-#   the paper; λ ablation (Table 3) with one seed (methods.ablation_seeds); eval sets of 120 scenarios
-#   (coverage steps of 0.8%); 80 OOD scenarios as in the paper; 250 steps = 1,000 training examples.
+# a 2-core CPU. Costs measured here on 2026-12-12 (idle, 2 torch threads, compact prompts ~160 tokens):
+# scoring 11-17 prompts/s (≈ 0.08 s/prompt), a LoRA step at batch 4 ≈ 1.9 s, model load ≈ 5 s. Budget:
+#   training: 11 runs (UA, UI, CoFine λ=0.1 x 3 seeds; λ=0.3, 0.5 x 1 seed) x (160 steps ≈ 300 s
+#             + 3 δ on 30 M_cal scenarios ≈ 3 x 22 s + load) ≈ 11 x 6.3 min ≈ 70 min
+#   scoring: 12 models x (100 cal + 100 val scenarios x ~8.5 steps + 80 OOD x ~5.6 ≈ 2,150 prompts
+#            ≈ 2.9 min) ≈ 35 min
+#   ≈ 105 min in all (`cofine experiment cpu --plan` prints the estimate). Why these sizes: the 11
+#   trained models are the paper's (3 seeds for the Table 1/2/4 methods; the λ ablation of Table 3 with
+#   one seed, methods.ablation_seeds), so the 120 min go first to them; 80 OOD scenarios as in the
+#   paper; eval sets of 100 scenarios (coverage in steps of 1%); 160 steps = 640 training examples per
+#   run. lr 2e-4 instead of the paper's 5e-5: with so few steps it reached 60.3% top-1 per step in
+#   200 steps vs 56.8% at 5e-5 (the quick preset's data, UA; set size 4.665 vs 4.648 at 1−α = 0.95).
 # On a machine shared with other jobs add runtime.threads=1 (steadier) and expect it to take longer.
 name: cpu
 model: embedded
@@ -17,10 +20,10 @@ style: compact
 data:
   seed: 0
   n_train: 400
-  n_cal: 120
-  n_val: 120
+  n_cal: 100
+  n_val: 100
   n_ood: 80
-  n_cal_train: 40
+  n_cal_train: 30
 methods:
   pretrained: true
   ua: true
@@ -34,12 +37,12 @@ eval:
   table2_coverages: [0.85, 0.90, 0.96]
 train:
   optim:
-    lr: 5.0e-05
+    lr: 2.0e-04
     batch_size: 4
-    epochs: 10
-    steps_per_epoch: 25
+    epochs: 8
+    steps_per_epoch: 20
   conformal:
-    K: 5  # δ at epochs 1 and 6, + the final δ
+    K: 4  # δ at epochs 1 and 5, + the final δ
   curriculum:
     start_epochs: [1, 3, 5, 7]
     retain: [100, 100, 500, 1000]

@@ -2,24 +2,23 @@
 #
 # The README's main job: the embedded Gemma 3 270M, a scale that finishes in <= 20 min on a 2-core CPU,
 # prints Table 1 (REPORT.md has all four tables and the plots). One seed, UA vs CoFine(λ = 0.1), no UI.
-# Sizes from measured timings on this 2-core AMX CPU (idle, 2 torch threads, compact prompts ~160 tokens):
-# scoring ≈ 0.06 s/prompt, a LoRA step (batch 4) ≈ 1.0 s, δ inside training ≈ 0.07 s/prompt.
-#   scoring: 3 models x (100 cal + 100 val scenarios x ~8.5 steps + 40 OOD x ~5.6) ≈ 3 x 1,920 prompts ≈ 6 min
-#   training: 2 runs x (200 steps + 3 δ on 40 M_cal scenarios) ≈ 2 x 4.7 min ≈ 9.5 min
-#   + data (< 5 s) + first-use conversion of the embedded GGUF (≈ 45 s, once) ≈ 16 min in all.
-# On a machine shared with other jobs add runtime.threads=1 (steadier) and expect it to take longer:
-# measured here with ~5 other jobs running (load 5-9, runtime.threads=1) it took 56 min (scoring
-# 6.5-9.7 min per model, training 14-18 min per run); top-1 step accuracy went 11% -> 57%.
+# Sizes from costs measured here on 2026-12-12 (idle, 2 torch threads, compact prompts ~160 tokens):
+# scoring ≈ 0.08 s/prompt, a LoRA step at batch 4 ≈ 1.9 s.
+#   scoring: 3 models x (80 cal + 80 val scenarios x ~8.5 steps + 40 OOD x ~5.6) ≈ 3 x 1,580 prompts ≈ 6.3 min
+#   training: 2 runs x (120 steps ≈ 230 s + 3 δ on 30 M_cal scenarios ≈ 70 s + load) ≈ 2 x 5.2 min
+#   + data (< 5 s) + first-use conversion of the embedded GGUF (≈ 50 s, once) ≈ 17-18 min in all.
+# lr 2e-4 (the paper's GPU value is 5e-5): at 200 steps it gave 60.3% top-1 per step vs 56.8%.
+# On a machine shared with other jobs add runtime.threads=1 (steadier) and expect it to take longer.
 name: quick
 model: embedded
 style: compact
 data:
   seed: 0
   n_train: 200
-  n_cal: 100
-  n_val: 100
+  n_cal: 80
+  n_val: 80
   n_ood: 40
-  n_cal_train: 40
+  n_cal_train: 30
 methods:
   pretrained: true
   ua: true
@@ -32,14 +31,14 @@ eval:
   table2_coverages: [0.85, 0.90, 0.96]
 train:
   optim:
-    lr: 5.0e-05
+    lr: 2.0e-04
     batch_size: 4
-    epochs: 8
-    steps_per_epoch: 25
+    epochs: 6
+    steps_per_epoch: 20
   conformal:
-    K: 4  # δ at epochs 1 and 5, + the final δ
+    K: 3  # δ at epochs 1 and 4, + the final δ
   curriculum:
-    start_epochs: [1, 3, 5, 7]
+    start_epochs: [1, 2, 4, 5]
     retain: [100, 100, 500, 1000]
 runtime:
   score_batch_size: 16

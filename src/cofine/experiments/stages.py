@@ -124,11 +124,12 @@ class RealStages:
             return {"score_prompt_s": 0.004, "train_step_s": 0.05, "data_scenario_s": 0.005}
         if torch.cuda.is_available():
             return {"score_prompt_s": 0.01, "train_step_s": 0.15, "data_scenario_s": 0.005}
-        # measured on the 2-core AMX CPU, idle, 2 threads, embedded 270M, batch 4 (compact ~160 tokens)
+        # measured on the 2-core AMX CPU, idle, 2 threads, embedded 270M, batch 4 (compact ~160 tokens):
+        # `cofine experiment quick` on 2026-12-12 scored 11-17 prompts/s and trained at 2.1-2.4 examples/s
         compact = self.cfg.style == "compact"
         return {
-            "score_prompt_s": 0.06 if compact else 0.2,
-            "train_step_s": 1.0 if compact else 3.0,
+            "score_prompt_s": 0.08 if compact else 0.25,
+            "train_step_s": 1.9 if compact else 5.0,
             "data_scenario_s": 0.005,
         }
 
