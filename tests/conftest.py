@@ -12,6 +12,7 @@ import os
 # idle OpenMP threads must sleep, not spin: on a shared CPU spinning threads slow torch 4-70x
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
+import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 import torch  # noqa: E402
 
@@ -41,3 +42,33 @@ def embedded():
     from cofine.scoring import load_model
 
     return load_model(device="cpu")
+
+
+FAMILIES = ("GoTo", "PickUp", "PickUpThenGoTo", "PutNext")
+
+
+def _make_scores(path, n, seed=0, model="tiny:0", adapter=None, sharp=3.0):
+    """A synthetic scores file: n scenarios, horizons 1..6, the true action favoured by ``sharp``."""
+    rng = np.random.default_rng(seed)
+    recs = []
+    for i in range(n):
+        h = int(rng.integers(1, 7))
+        acts = rng.integers(0, 6, size=h)
+        logits = rng.normal(size=(h, 6))
+        logits[np.arange(h), acts] += sharp
+        p = np.exp(logits) / np.exp(logits).sum(axis=1, keepdims=True)
+        recs.append(
+            {"id": f"s{i:04d}", "family": FAMILIES[i % 4], "actions": acts.tolist(), "probs": p.tolist()}
+        )
+    header = {"model": model, "adapter": adapter, "prompt_style": "paper", "dataset": "d.jsonl"}
+    from cofine.scores_file import write_scores
+
+    write_scores(path, header, recs, overwrite=True)
+    return path
+
+
+
+@pytest.fixture
+def make_scores():
+    """Factory for synthetic scores files (see ``_make_scores``)."""
+    return _make_scores

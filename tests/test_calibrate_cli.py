@@ -4,35 +4,14 @@ from __future__ import annotations
 
 import json
 
-import numpy as np
 import pytest
 
 from cofine.cli.main import main
 from cofine.conformal import calibrate, read_calibration
 from cofine.scores_file import as_arrays, read_scores, write_scores
 
-FAMILIES = ("GoTo", "PickUp", "PickUpThenGoTo", "PutNext")
 
-
-def make_scores(path, n, seed=0, model="tiny:0", adapter=None, sharp=3.0):
-    """A synthetic scores file: n scenarios, horizons 1..6, the true action favoured by ``sharp``."""
-    rng = np.random.default_rng(seed)
-    recs = []
-    for i in range(n):
-        h = int(rng.integers(1, 7))
-        acts = rng.integers(0, 6, size=h)
-        logits = rng.normal(size=(h, 6))
-        logits[np.arange(h), acts] += sharp
-        p = np.exp(logits) / np.exp(logits).sum(axis=1, keepdims=True)
-        recs.append(
-            {"id": f"s{i:04d}", "family": FAMILIES[i % 4], "actions": acts.tolist(), "probs": p.tolist()}
-        )
-    header = {"model": model, "adapter": adapter, "prompt_style": "paper", "dataset": "d.jsonl"}
-    write_scores(path, header, recs, overwrite=True)
-    return path
-
-
-def test_calibrate_writes_record(tmp_path, capsys):
+def test_calibrate_writes_record(tmp_path, capsys, make_scores):
     scores = make_scores(tmp_path / "cal.jsonl", 60, seed=1)
     out = tmp_path / "calib.json"
     assert main(["calibrate", str(scores), "--alpha", "0.1", "--out", str(out)]) == 0
@@ -55,7 +34,7 @@ def test_calibrate_writes_record(tmp_path, capsys):
     assert f"delta={expected.delta:.6g}" in capsys.readouterr().out
 
 
-def test_calibrate_too_few_scenarios_warns(tmp_path, capsys):
+def test_calibrate_too_few_scenarios_warns(tmp_path, capsys, make_scores):
     scores = make_scores(tmp_path / "cal.jsonl", 10)
     out = tmp_path / "calib.json"
     assert main(["calibrate", str(scores), "--alpha", "0.05", "--out", str(out)]) == 0
@@ -66,7 +45,7 @@ def test_calibrate_too_few_scenarios_warns(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("alpha", ["0", "1", "1.5", "-0.2"])
-def test_bad_alpha(tmp_path, capsys, alpha):
+def test_bad_alpha(tmp_path, capsys, alpha, make_scores):
     scores = make_scores(tmp_path / "cal.jsonl", 20)
     out = tmp_path / "calib.json"
     assert main(["calibrate", str(scores), "--alpha", alpha, "--out", str(out)]) == 2
@@ -95,7 +74,7 @@ def test_bad_inputs(tmp_path, capsys):
     assert not out.exists() and not any(p.name.startswith(".") for p in tmp_path.iterdir())
 
 
-def test_existing_out_needs_overwrite(tmp_path, capsys):
+def test_existing_out_needs_overwrite(tmp_path, capsys, make_scores):
     scores = make_scores(tmp_path / "cal.jsonl", 30)
     out = tmp_path / "calib.json"
     out.write_text("keep me")

@@ -9,11 +9,10 @@ import pytest
 from cofine.cli.main import main
 from cofine.conformal import evaluate_sets, sweep_alphas
 from cofine.scores_file import as_arrays, read_scores
-from test_calibrate_cli import make_scores
 
 
 @pytest.fixture
-def files(tmp_path):
+def files(tmp_path, make_scores):
     cal = make_scores(tmp_path / "cal.jsonl", 80, seed=1)
     val = make_scores(tmp_path / "val.jsonl", 40, seed=2)
     return tmp_path, cal, val
@@ -67,7 +66,7 @@ def test_evaluate_several_alphas(files, capsys):
     assert rows[0]["set_size"] >= rows[1]["set_size"]
 
 
-def test_model_mismatch_refused_unless_allowed(tmp_path, capsys):
+def test_model_mismatch_refused_unless_allowed(tmp_path, capsys, make_scores):
     cal = make_scores(tmp_path / "cal.jsonl", 40, model="tiny:0")
     val = make_scores(tmp_path / "val.jsonl", 20, model="embedded:gemma", seed=3)
     out = tmp_path / "res.json"
