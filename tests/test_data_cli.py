@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import re
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -104,6 +105,27 @@ def test_unwritable_path(tmp_path, capsys):
     rc, _, err = generate(capsys, tmp_path)
     assert_one_line_error(rc, err, "is a directory")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["file"]
+
+
+def test_unwritable_dir_refused_before_generation(tmp_path, capsys, monkeypatch):
+    """A directory that access() calls writable but refuses files (root in a read-only place)."""
+    import cofine.envs.dataset
+
+    def no_generation(*a, **k):
+        raise AssertionError("generation started before the output path was checked")
+
+    monkeypatch.setattr(cofine.envs.dataset, "generate_dataset", no_generation)
+    real = tempfile.TemporaryFile
+
+    def refuse(*a, dir=None, **k):
+        if dir is not None and Path(dir) == tmp_path:
+            raise PermissionError(13, "Permission denied")
+        return real(*a, dir=dir, **k)
+
+    monkeypatch.setattr(tempfile, "TemporaryFile", refuse)
+    rc, _, err = generate(capsys, tmp_path / "mc.jsonl")
+    assert_one_line_error(rc, err, "cannot write", "writable")
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_stats_bad_files(tmp_path, capsys):

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import os
 import statistics
+import tempfile
 import time
 from collections import defaultdict
 from pathlib import Path
@@ -57,7 +58,14 @@ def check_writable(out: Path, overwrite: bool) -> None:
     parent = out.parent if str(out.parent) else Path(".")
     while not parent.exists():
         parent = parent.parent
-    if not parent.is_dir() or not os.access(parent, os.W_OK):
+    writable = parent.is_dir() and os.access(parent, os.W_OK)
+    if writable:  # access() says yes to root everywhere (e.g. /proc): try to create a file there
+        try:
+            with tempfile.TemporaryFile(dir=parent):
+                pass
+        except OSError:
+            writable = False
+    if not writable:
         raise CofineError(
             f"cannot write {out}: {parent} is not a writable directory; choose a writable --out"
         )
