@@ -5,22 +5,28 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 
 import cofine.scoring
 from cofine.cli.main import main
 from cofine.planner import OracleHelper, SimRobot, run_episodes, summarize
 from cofine.planner.helpers import BotExpert
-from test_calibrate_cli import make_scores
 
 GOTO = "cofine/BabyAI-GoTo-v0"
 SHORT = (34, 41)  # seeds whose expert plans are 2 steps long: keeps the tiny-model runs quick
 
 
-def _calib(tmp_path, n, model="tiny:0", alpha="0.05"):
-    scores = make_scores(tmp_path / f"cal-{n}.jsonl", n, model=model)
-    out = tmp_path / f"calib-{n}-{model.replace(':', '_')}.json"
-    assert main(["calibrate", str(scores), "--alpha", alpha, "--out", str(out)]) == 0
-    return out
+@pytest.fixture
+def make_calib(tmp_path, make_scores):
+    """Factory: a CALIB.json from a synthetic scores file of n scenarios."""
+
+    def _calib(n, model="tiny:0", alpha="0.05"):
+        scores = make_scores(tmp_path / f"cal-{n}.jsonl", n, model=model)
+        out = tmp_path / f"calib-{n}-{model.replace(':', '_')}.json"
+        assert main(["calibrate", str(scores), "--alpha", alpha, "--out", str(out)]) == 0
+        return out
+
+    return _calib
 
 
 def test_tiny_model_in_closed_loop(tiny):
@@ -38,9 +44,9 @@ def test_tiny_model_in_closed_loop(tiny):
     assert eps[0].outcome == "empty_set" and summarize(eps)["empty_step_rate"] == 1.0
 
 
-def test_cofine_plan_cli_oracle_many_seeds(tmp_path, monkeypatch, capsys, tiny):
+def test_cofine_plan_cli_oracle_many_seeds(tmp_path, monkeypatch, capsys, tiny, make_calib):
     monkeypatch.setattr(cofine.scoring, "load_model", lambda *a, **k: tiny)
-    calib = _calib(tmp_path, 10)  # D=10 < 19: k > D, δ = 0, every set is full
+    calib = make_calib(10)  # D=10 < 19: k > D, δ = 0, every set is full
     out, gif = tmp_path / "plan.json", tmp_path / "ep.gif"
     dataset = tmp_path / "scen.jsonl"
     dataset.write_text("".join(json.dumps({"id": f"x{s}", "env_id": GOTO, "seed": s}) + "\n" for s in SHORT))
@@ -60,9 +66,9 @@ def test_cofine_plan_cli_oracle_many_seeds(tmp_path, monkeypatch, capsys, tiny):
     assert "--overwrite" in capsys.readouterr().err
 
 
-def test_cofine_plan_cli_single_episode_prints_steps(tmp_path, monkeypatch, capsys, tiny):
+def test_cofine_plan_cli_single_episode_prints_steps(tmp_path, monkeypatch, capsys, tiny, make_calib):
     monkeypatch.setattr(cofine.scoring, "load_model", lambda *a, **k: tiny)
-    calib = _calib(tmp_path, 10)
+    calib = make_calib(10)
     frames = tmp_path / "frames"
     capsys.readouterr()
     argv = ["plan", "--calibration", str(calib), "--oracle", "--family", "GoTo", "--seed", "55"]
@@ -72,9 +78,9 @@ def test_cofine_plan_cli_single_episode_prints_steps(tmp_path, monkeypatch, caps
     assert (frames / "step_000.png").exists()
 
 
-def test_cofine_plan_asks_the_person_at_the_terminal(tmp_path, monkeypatch, capsys, tiny):
+def test_cofine_plan_asks_the_person_at_the_terminal(tmp_path, monkeypatch, capsys, tiny, make_calib):
     monkeypatch.setattr(cofine.scoring, "load_model", lambda *a, **k: tiny)
-    calib = _calib(tmp_path, 10)  # δ = 0: every set is full, so the person is asked at once
+    calib = make_calib(10)  # δ = 0: every set is full, so the person is asked at once
     answers = iter(["9", "1", "none"])
     monkeypatch.setattr("builtins.input", lambda prompt: next(answers))
     out = tmp_path / "plan.json"
@@ -89,17 +95,17 @@ def test_cofine_plan_asks_the_person_at_the_terminal(tmp_path, monkeypatch, caps
     assert ep["outcome"] == "helper_halted" and ep["steps"][0]["expert_action"] is None  # no oracle peeking
 
 
-def test_cofine_plan_refuses_a_calibration_for_another_model(tmp_path, monkeypatch, capsys, tiny):
+def test_cofine_plan_refuses_a_calibration_for_another_model(tmp_path, monkeypatch, capsys, tiny, make_calib):
     monkeypatch.setattr(cofine.scoring, "load_model", lambda *a, **k: tiny)
-    calib = _calib(tmp_path, 10, model="embedded:gemma")
+    calib = make_calib(10, model="embedded:gemma")
     capsys.readouterr()
     assert main(["plan", "--calibration", str(calib), "--oracle"]) == 2
     err = capsys.readouterr().err
     assert "model 'embedded:gemma' vs loaded 'tiny:0'" in err and "--allow-mismatch" in err
 
 
-def test_cofine_plan_bad_input(tmp_path, capsys):
-    calib = _calib(tmp_path, 10)
+def test_cofine_plan_bad_input(tmp_path, capsys, make_calib):
+    calib = make_calib(10)
     capsys.readouterr()
     cases = [
         (["--calibration", str(tmp_path / "none.json")], "does not exist"),
