@@ -108,6 +108,16 @@ def test_run_dir_guards_keep_everything(datasets, tmp_path):
     with pytest.raises(CofineError, match=r"different config \(differs in: optim.lr, optim.seed\)"):
         train(tiny_cfg(datasets, "optim.epochs=1", "optim.steps_per_epoch=1", "optim.lr=1e-4", "optim.seed=3"), run, resume=True)
     assert {p.name: p.read_bytes() for p in run.iterdir() if p.is_file()} == before
+    # the data's identity is its content: a moved copy resumes, other content is refused
+    moved = tmp_path / "moved" / "train.jsonl"
+    moved.parent.mkdir()
+    moved.write_bytes(datasets["train"].read_bytes())
+    assert train(tiny_cfg(datasets, "optim.epochs=1", "optim.steps_per_epoch=1", f"data.train={moved}"), run, resume=True) == run
+    recs = read_jsonl(datasets["train"])
+    write_jsonl(moved, recs[:-1])
+    with pytest.raises(CofineError, match=r"different inputs \(train_sha256 changed\)"):
+        train(tiny_cfg(datasets, "optim.epochs=1", "optim.steps_per_epoch=1", f"data.train={moved}"), run, resume=True)
+    assert {p.name: p.read_bytes() for p in run.iterdir() if p.is_file()} == before
     other = tmp_path / "not-a-run"
     other.mkdir()
     (other / "notes.txt").write_text("keep me")

@@ -155,7 +155,7 @@ def run_experiment(
         }
         atomic_write_json(out / "results.json", results)
         write_report(out / "REPORT.md", results, figures)
-    except OSError as e:
+    except (OSError, CofineError) as e:  # atomic_open wraps a failed temp file in CofineError
         if is_disk_full(e):
             raise CofineError(
                 f"disk full while writing to {out}: free space on that disk and run the same command again "

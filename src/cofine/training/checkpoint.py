@@ -9,6 +9,7 @@ afterwards. A kill at any moment leaves ``latest.json`` naming a complete checkp
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import random
@@ -60,6 +61,17 @@ def seed_everything(seed: int) -> None:
 # ---------------------------------------------------------------- checkpoints
 
 
+def _save(obj: Any, path: Path) -> None:
+    """torch.save through memory, then a plain write: a full disk raises OSError(ENOSPC), not torch's
+    errno-less ``RuntimeError: ... file write failed`` (LoRA checkpoints are a few MB)."""
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    with open(path, "wb") as f:
+        f.write(buf.getbuffer())
+        f.flush()
+        os.fsync(f.fileno())
+
+
 def save_checkpoint(
     run_dir: Path, epoch: int, trainable: dict[str, torch.Tensor], optimizer: dict, state: dict[str, Any]
 ) -> None:
@@ -71,9 +83,9 @@ def save_checkpoint(
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir()
     py_state, torch_rng = rng_state()
-    torch.save(trainable, tmp / "trainable.pt")
-    torch.save(optimizer, tmp / "optimizer.pt")
-    torch.save(torch_rng, tmp / "rng.pt")
+    _save(trainable, tmp / "trainable.pt")
+    _save(optimizer, tmp / "optimizer.pt")
+    _save(torch_rng, tmp / "rng.pt")
     atomic_write_json(tmp / "state.json", {**state, "epoch": epoch, "rng": py_state})
     final = root / name
     shutil.rmtree(final, ignore_errors=True)
@@ -94,9 +106,9 @@ def load_checkpoint(run_dir: Path) -> dict[str, Any] | None:
         d = run_dir / CKPT_DIR / name
         return {
             "state": json.loads((d / "state.json").read_text()),
-            "trainable": torch.load(d / "trainable.pt", weights_only=True),
-            "optimizer": torch.load(d / "optimizer.pt", weights_only=True),
-            "torch_rng": torch.load(d / "rng.pt", weights_only=True),
+            "trainable": torch.load(d / "trainable.pt", weights_only=True, map_location="cpu"),
+            "optimizer": torch.load(d / "optimizer.pt", weights_only=True, map_location="cpu"),
+            "torch_rng": torch.load(d / "rng.pt", weights_only=True, map_location="cpu"),
         }
     except (OSError, KeyError, ValueError, RuntimeError) as e:
         raise CofineError(

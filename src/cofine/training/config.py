@@ -88,8 +88,9 @@ class TrainConfig:
     threads: int | None = None  # torch CPU threads; None = torch's default (1 is best on a busy shared CPU)
 
 
-# keys that may differ between a run and its --resume
-VOLATILE_KEYS = ("progress", "threads")
+# keys that may differ between a run and its --resume: display, CPU threads, the device, and the dataset
+# paths (the data's identity is its sha256, checked separately in meta.json), so a moved folder resumes
+VOLATILE_KEYS = ("progress", "threads", "model.device", "data.train", "data.cal")
 
 
 def _normalise(data: dict) -> dict:

@@ -277,7 +277,8 @@ def train(
     cfg = validate(copy.deepcopy(cfg))
     run_dir = Path(out_dir)
     if resume and ckpt.is_complete(run_dir):
-        ckpt.prepare_run_dir(run_dir, to_dict(cfg), {}, resume=True, overwrite=False)  # config must match
+        data = {f"{k}_sha256": sha256_file(_existing(getattr(cfg.data, k), f"data.{k}")) for k in ("train", "cal")}
+        ckpt.prepare_run_dir(run_dir, to_dict(cfg), data, resume=True, overwrite=False)  # config + data match
         return run_dir
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
@@ -316,6 +317,12 @@ def _main_only(accel, fn) -> None:
         msg = broadcast_object_list([msg])[0]
     if msg:
         raise CofineError(msg)
+
+
+def _existing(path: str | None, key: str) -> str:
+    if path is None or not Path(path).is_file():
+        raise CofineError(f"{key} dataset {path} does not exist; pass the dataset the run was trained on")
+    return path
 
 
 def _open_run_dir(run_dir: Path, cfg_dict: dict, meta: dict, resume: bool, overwrite: bool) -> None:
