@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import errno
 import json
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -33,7 +34,7 @@ class FakeStages:
         return getattr(self, sr.kind)(sr, out)
 
     def data(self, sr, out):
-        rng = np.random.default_rng(abs(hash(sr.name)) % 2**32)
+        rng = np.random.default_rng(zlib.crc32(sr.name.encode()))  # same data in every process
         recs = []
         for i in range(sr.spec["n"]):
             h = int(rng.integers(2, 8))
@@ -57,7 +58,7 @@ class FakeStages:
         lam = sr.meta.get("lambda") or 0.0
         seed = sr.meta.get("seed") or 0
         for split in sr.spec["splits"]:
-            rng = np.random.default_rng([seed, len(split), int(100 * lam)])
+            rng = np.random.default_rng([seed, zlib.crc32(split.encode()), int(100 * lam)])
             recs = []
             for r in read_jsonl(out / "data" / f"{split}.jsonl"):
                 a = np.asarray(r["actions"])
@@ -159,6 +160,18 @@ def test_non_experiment_folder_is_refused(tmp_path):
     (tmp_path / "x.txt").write_text("mine")
     with pytest.raises(CofineError, match="not empty and holds no cofine experiment"):
         run_experiment(_cfg(), tmp_path, stages=FakeStages())
+    with pytest.raises(CofineError, match="is a file, not a folder"):
+        run_experiment(_cfg(), tmp_path / "x.txt", stages=FakeStages())
+    assert (tmp_path / "x.txt").read_text() == "mine"
+
+
+def test_corrupt_experiment_state_is_refused_and_kept(tmp_path):
+    out = tmp_path / "exp"
+    run_experiment(_cfg(), out, stages=FakeStages())
+    (out / "experiment.json").write_text('{"kind": "cofine-exp')
+    with pytest.raises(CofineError, match=r"experiment.json is unreadable .*restore it, or pass a new --out"):
+        run_experiment(_cfg(), out, stages=FakeStages())
+    assert (out / "experiment.json").read_text() == '{"kind": "cofine-exp'
 
 
 def test_disk_full_keeps_finished_subruns_and_resumes(tmp_path):
@@ -198,3 +211,19 @@ def test_checkpoint_write_on_full_disk_is_recognised():
     with pytest.raises(OSError) as info:
         _save({"w": torch.zeros(1000)}, Path("/dev/full"))
     assert is_disk_full(info.value)
+
+
+def test_disk_full_while_writing_the_report_names_the_fix(tmp_path, monkeypatch):
+    import cofine.experiments.pipeline as pipeline
+
+    def full(*a, **k):
+        try:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        except OSError as e:  # what atomic_open does when its temp file cannot be made
+            raise CofineError("cannot write REPORT.md: No space left on device; choose a writable path") from e
+
+    monkeypatch.setattr(pipeline, "write_report", full)
+    out = tmp_path / "exp"
+    with pytest.raises(CofineError, match="disk full while writing to .*finished sub-runs are kept"):
+        run_experiment(_cfg(), out, stages=FakeStages())
+    assert any((out / "done").iterdir())

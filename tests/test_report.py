@@ -77,7 +77,7 @@ def test_report_has_tables_figures_and_appendices(tmp_path):
     )
     assert "![" in text and "(alpha_curves.png)" in text and "training_curves.png" not in text
     assert "`cofine experiment t`" in text and "test box" in text and "`tiny:0`" in text
-    assert "| UI | **2.900**" not in text  # UI is worse than UA: not bold
+    assert "| UI | **1.900" not in text  # UI is worse than UA: not bold
     assert "| UI | 1.900 (+58.33%)" in text
     assert "| PutNext | CoFine λ=0.1 | 8 |" in text  # per-family appendix rows
     assert "| score/ua-l0-s0 | 3.0 | reused |" in text

@@ -28,7 +28,7 @@ from cofine.experiments import analysis, plots
 from cofine.experiments.config import ExperimentConfig, defining_dict, diff_keys, resolve_model
 from cofine.experiments.plan import plan_subruns, trained_models
 from cofine.experiments.report import write_report
-from cofine.experiments.runner import is_disk_full, run_plan
+from cofine.experiments.runner import DiskFullError, is_disk_full, run_plan
 from cofine.io import atomic_write_json, atomic_write_text, versions
 
 STATE = "experiment.json"
@@ -43,8 +43,18 @@ def prepare_out(cfg: ExperimentConfig, out: Path, model: str | None) -> None:
     """Create or check the run folder: a folder holding a different config (or model) is an error."""
     state_path = out / STATE
     want = {"kind": "cofine-experiment", "config": defining_dict(cfg), "resolved_model": model}
+    if out.exists() and not out.is_dir():
+        raise CofineError(f"--out {out} is a file, not a folder; pass a folder path for the run")
     if state_path.is_file():
-        saved = json.loads(state_path.read_text(encoding="utf-8"))
+        try:
+            saved = json.loads(state_path.read_text(encoding="utf-8"))
+        except (ValueError, OSError) as e:
+            raise CofineError(
+                f"{state_path} is unreadable ({e}); it records which config the folder holds: restore it, "
+                "or pass a new --out"
+            ) from None
+        if not isinstance(saved, dict):
+            raise CofineError(f"{state_path} is not a JSON object; restore it, or pass a new --out")
         diff = diff_keys(saved.get("config", {}), want["config"])
         if diff:
             old, new = saved.get("config", {}), want["config"]
@@ -156,8 +166,8 @@ def run_experiment(
         atomic_write_json(out / "results.json", results)
         write_report(out / "REPORT.md", results, figures)
     except (OSError, CofineError) as e:  # atomic_open wraps a failed temp file in CofineError
-        if is_disk_full(e):
-            raise CofineError(
+        if is_disk_full(e) and not isinstance(e, DiskFullError):
+            raise DiskFullError(
                 f"disk full while writing to {out}: free space on that disk and run the same command again "
                 "(finished sub-runs are kept and reused)"
             ) from e

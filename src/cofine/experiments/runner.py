@@ -49,6 +49,10 @@ def _jsonable(x: Any) -> Any:
     return json.loads(json.dumps(x, sort_keys=True))
 
 
+class DiskFullError(CofineError):
+    """A full disk, already explained to the user (which sub-run, what to do)."""
+
+
 def is_disk_full(exc: BaseException) -> bool:
     """True if ``exc`` or anything in its cause chain is ENOSPC (also torch/safetensors' wrapped errors)."""
     seen: set[int] = set()
@@ -132,8 +136,8 @@ def run_plan(subruns: list[SubRun], out: Path, execute: Execute, progress: bool 
             m = {"key": sr.key, "spec": sr.spec, "meta": sr.meta, "elapsed_s": elapsed, "summary": summary}
             atomic_write_json(marker_path(out, sr), _jsonable(m))
         except BaseException as e:
-            if is_disk_full(e):
-                raise CofineError(
+            if is_disk_full(e) and not isinstance(e, DiskFullError):
+                raise DiskFullError(
                     f"disk full while running sub-run {sr.key} in {out}: free space on that disk and run the "
                     f"same command again (finished sub-runs are kept and reused, {sr.key} resumes)"
                 ) from e

@@ -138,7 +138,10 @@ class RealStages:
     def train_config(self, spec: dict, out: Path):
         from cofine.training.config import load_train_config
 
-        return load_train_config(None, train_overrides(spec, out / "data", self.runtime))
+        try:
+            return load_train_config(None, train_overrides(spec, out / "data", self.runtime))
+        except CofineError as e:  # the training layer names its keys without the experiment's "train." prefix
+            raise CofineError(f"experiment key train.*: {e} (set it as train.<key> in the YAML or overrides)") from None
 
     def train_steps(self, spec: dict, out: Path) -> tuple[int, int]:
         """(optimizer steps, δ recalibrations) of a training sub-run, for the ETA."""
