@@ -85,3 +85,12 @@ def test_tables_from_a_hand_made_results_dict():
     t2 = render_table("table2", tables["table2"], 0.95)
     body = [ln for ln in t2.splitlines() if ln.startswith("| ") and "Method" not in ln]
     assert body[0].startswith("| 85% | UA |") and body[1].startswith("|  | Ours |")
+
+
+def test_family_plot_error_bars_follow_the_spread():
+    from cofine.experiments.plots import _err
+
+    assert _err(stats([0.40, 0.46, 0.43], "minmax")) == pytest.approx((0.03, 0.03))
+    assert _err(stats([0.40, 0.50, 0.42], "minmax")) == pytest.approx((0.04, 0.06))
+    sd = stats([0.40, 0.50, 0.42], "std")["std"]
+    assert _err(stats([0.40, 0.50, 0.42], "std")) == pytest.approx((sd, sd))

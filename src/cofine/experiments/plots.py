@@ -149,6 +149,13 @@ def _num(x: object) -> bool:
     return isinstance(x, int | float) and not isinstance(x, bool) and np.isfinite(x)
 
 
+def _err(st: dict) -> tuple[float, float]:
+    """(below, above) the mean: the sample std, or min/max when the run's spread is ``minmax``."""
+    if st.get("spread") == "minmax":
+        return st["mean"] - st["min"], st["max"] - st["mean"]
+    return st["std"], st["std"]
+
+
 def plot_family_help(agg: dict, level: str, split: str, path: Path) -> Path | None:
     """Help rate per mission family (grouped bars, one bar per method; error bar = spread over seeds)."""
     groups = [g for g in agg if split in agg[g]["levels"].get(level, {})]
@@ -161,7 +168,7 @@ def plot_family_help(agg: dict, level: str, split: str, path: Path) -> Path | No
     for i, g in enumerate(groups):
         pf = agg[g]["levels"][level][split]["per_family"]
         y = [100 * pf[f]["help_rate"]["mean"] if f in pf else np.nan for f in fams]
-        e = [100 * pf[f]["help_rate"]["std"] if f in pf else 0 for f in fams]
+        e = np.array([_err(pf[f]["help_rate"]) if f in pf else (0.0, 0.0) for f in fams]).T * 100  # (2, F)
         ax.bar(
             np.arange(len(fams)) + (i - (len(groups) - 1) / 2) * w,
             y,
