@@ -13,6 +13,8 @@
 #   paper; eval sets of 100 scenarios (coverage in steps of 1%); 160 steps = 640 training examples per
 #   run. lr 2e-4 instead of the paper's 5e-5: with so few steps it reached 60.3% top-1 per step in
 #   200 steps vs 56.8% at 5e-5 (the quick preset's data, UA; set size 4.665 vs 4.648 at 1−α = 0.95).
+# Measured end to end on 2026-12-12 (idle but for a niced test suite for ~7 min): 128 min, i.e. over the
+# 120 min target; training sub-runs took 6.7-8.5 min, scoring 2.8-4.1 min per model.
 # On a machine shared with other jobs add runtime.threads=1 (steadier) and expect it to take longer.
 name: cpu
 model: embedded
