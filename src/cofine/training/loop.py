@@ -199,7 +199,7 @@ def _setup(cfg: TrainConfig, run_dir: Path, resume: bool, overwrite: bool, accel
     pools = build_pools(phases, pairs.families, cfg.optim.seed, source=str(cfg.data.train))
     if accel.is_main_process and (extra := unscheduled_families(phases, pairs.families)):
         print(f"cofine train: note: families {extra} in {cfg.data.train} are in no curriculum phase; not trained")
-    meta = {"base_model": loaded.identity, "train_sha256": sha256_file(cfg.data.train), "cal_sha256": sha256_file(cfg.data.cal)}
+    meta = {"base_model": loaded.identity, **_data_meta(cfg)}
     _main_only(accel, lambda: _open_run_dir(run_dir, to_dict(cfg), meta, resume, overwrite))
     optimizer = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=cfg.optim.lr)
     saved = ckpt.load_checkpoint(run_dir) if resume else None
@@ -277,8 +277,7 @@ def train(
     cfg = validate(copy.deepcopy(cfg))
     run_dir = Path(out_dir)
     if resume and ckpt.is_complete(run_dir):
-        data = {f"{k}_sha256": sha256_file(_existing(getattr(cfg.data, k), f"data.{k}")) for k in ("train", "cal")}
-        ckpt.prepare_run_dir(run_dir, to_dict(cfg), data, resume=True, overwrite=False)  # config + data match
+        ckpt.prepare_run_dir(run_dir, to_dict(cfg), _data_meta(cfg), resume=True, overwrite=False)  # config + data
         return run_dir
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
@@ -319,10 +318,15 @@ def _main_only(accel, fn) -> None:
         raise CofineError(msg)
 
 
-def _existing(path: str | None, key: str) -> str:
-    if path is None or not Path(path).is_file():
-        raise CofineError(f"{key} dataset {path} does not exist; pass the dataset the run was trained on")
-    return path
+def _data_meta(cfg: TrainConfig) -> dict[str, str]:
+    """The datasets' identity (sha256 of M_train and M_cal) that a --resume must match."""
+    out = {}
+    for k in ("train", "cal"):
+        path = getattr(cfg.data, k)
+        if path is None or not Path(path).is_file():
+            raise CofineError(f"data.{k} dataset {path} does not exist; pass the dataset the run was trained on")
+        out[f"{k}_sha256"] = sha256_file(path)
+    return out
 
 
 def _open_run_dir(run_dir: Path, cfg_dict: dict, meta: dict, resume: bool, overwrite: bool) -> None:
