@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import errno
 import json
+import os
 import zlib
 from pathlib import Path
 
@@ -147,6 +148,41 @@ def test_sweep_with_fake_stages_writes_tables_report_and_reuses_subruns(tmp_path
     assert res2["tables"]["table1"] == res["tables"]["table1"]
 
 
+class PidStages(FakeStages):
+    """FakeStages that report the process they ran in and whether their dependencies were done."""
+
+    def __call__(self, sr, out: Path) -> dict:
+        deps_done = all((out / "done" / f"{d.replace('/', '-')}.json").is_file() for d in sr.deps)
+        return {**super().__call__(sr, out), "pid": os.getpid(), "deps_done": deps_done}
+
+
+def test_parallel_sweep_runs_in_workers_after_deps_and_matches_sequential(tmp_path):
+    seq = run_experiment(_cfg(), tmp_path / "seq", stages=FakeStages())
+    cfg = _cfg(["runtime.parallel=2"])
+    par = run_experiment(cfg, tmp_path / "par", stages=PidStages())
+    subs = par["run"]["subruns"]
+    assert len(subs) == len(plan_subruns(cfg, "tiny")) and all(s["ran"] for s in subs.values())
+    assert all(s["summary"]["deps_done"] for s in subs.values())
+    assert os.getpid() not in {s["summary"]["pid"] for s in subs.values()}
+    assert par["tables"] == seq["tables"]
+    again = run_experiment(cfg, tmp_path / "par", stages=PidStages())
+    assert again["run"]["n_reused"] == len(subs)
+
+
+def test_parallel_sweep_failure_keeps_finished_subruns_and_resumes(tmp_path):
+    cfg = _cfg(["runtime.parallel=2"])
+    out = tmp_path / "exp"
+    boom = OSError(errno.ENOSPC, "No space left on device")
+    with pytest.raises(CofineError, match="disk full while running sub-run train/ua-l0-s1.*free space"):
+        run_experiment(cfg, out, stages=PidStages(fail_on="train/ua-l0-s1", exc=boom))
+    done = {p.name for p in (out / "done").iterdir()}
+    assert "train-ua-l0-s0.json" in done and "train-ua-l0-s1.json" not in done
+    assert "score-ua-l0-s1.json" not in done  # depends on the failed one: never started
+    res = run_experiment(cfg, out, stages=PidStages())
+    ran = [k for k, s in res["run"]["subruns"].items() if s["ran"]]
+    assert "train/ua-l0-s1" in ran and "train/ua-l0-s0" not in ran
+
+
 def test_different_config_in_the_same_out_dir_is_refused(tmp_path):
     out = tmp_path / "exp"
     run_experiment(_cfg(), out, stages=FakeStages())
@@ -220,7 +256,9 @@ def test_disk_full_while_writing_the_report_names_the_fix(tmp_path, monkeypatch)
         try:
             raise OSError(errno.ENOSPC, "No space left on device")
         except OSError as e:  # what atomic_open does when its temp file cannot be made
-            raise CofineError("cannot write REPORT.md: No space left on device; choose a writable path") from e
+            raise CofineError(
+                "cannot write REPORT.md: No space left on device; choose a writable path"
+            ) from e
 
     monkeypatch.setattr(pipeline, "write_report", full)
     out = tmp_path / "exp"

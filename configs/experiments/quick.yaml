@@ -43,3 +43,4 @@ train:
     retain: [100, 100, 500, 1000]
 runtime:
   score_batch_size: 16
+  parallel: 2  # two sub-runs at a time, one torch thread each: keeps both cores busy

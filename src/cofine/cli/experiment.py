@@ -69,9 +69,9 @@ def run(args: argparse.Namespace) -> int:
         subs = plan_subruns(cfg, model, stages.speed, lambda spec: stages.train_steps(spec, out))
         for i, sr in enumerate(subs, 1):
             print(f"{i:>3}. {sr.key:<28} ~{sr.est_s / 60:6.1f} min")
-        print(
-            f"total ~{sum(s.est_s for s in subs) / 60:.0f} min (a-priori estimate){' - ' + note if note else ''}"
-        )
+        total = sum(s.est_s for s in subs) / stages.speed.get("parallel_gain", 1.0)
+        at_once = f", {cfg.runtime.parallel} sub-runs at a time" if cfg.runtime.parallel > 1 else ""
+        print(f"total ~{total / 60:.0f} min (a-priori estimate{at_once}){' - ' + note if note else ''}")
         return 0
     parts = ["cofine", "experiment", args.config, *(["--out", args.out] if args.out else []), *args.overrides]
     command = " ".join(shlex.quote(a) for a in parts)

@@ -64,10 +64,11 @@ class EvalSection:
 class RuntimeSection:
     """How, not what: these keys may change between resumes of one output folder."""
 
-    workers: int = 2
+    workers: int = 2  # processes for scenario generation
+    parallel: int = 1  # sub-runs run at a time, each in its own process (2 on a 2-core CPU: cores stay busy)
     score_batch_size: int = 16
     device: str | None = None
-    threads: int | None = None  # torch.set_num_threads; null = torch's default (1 helps on a busy machine)
+    threads: int | None = None  # torch threads per process; null = torch's default, or cores / parallel
     progress: bool = True
 
 
@@ -144,8 +145,8 @@ def _validate(cfg: ExperimentConfig) -> ExperimentConfig:
         )
     if cfg.runtime.threads is not None and cfg.runtime.threads < 1:
         raise CofineError("runtime.threads must be >= 1 or null")
-    if cfg.runtime.workers < 1 or cfg.runtime.score_batch_size < 1:
-        raise CofineError("runtime.workers and runtime.score_batch_size must be >= 1")
+    if cfg.runtime.workers < 1 or cfg.runtime.score_batch_size < 1 or cfg.runtime.parallel < 1:
+        raise CofineError("runtime.workers, runtime.parallel and runtime.score_batch_size must be >= 1")
     return cfg
 
 

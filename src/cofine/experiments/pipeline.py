@@ -146,7 +146,13 @@ def run_experiment(
         if hasattr(stages, "check"):
             stages.check(subruns, out)  # bad train.* keys fail before the folder is claimed
         prepare_out(cfg, out, model)
-        markers = run_plan(subruns, out, stages)  # sweep lines always; runtime.progress = tqdm bars
+        markers = run_plan(  # sweep lines always; runtime.progress = tqdm bars (when one sub-run at a time)
+            subruns,
+            out,
+            stages,
+            parallel=cfg.runtime.parallel,
+            worker_init=getattr(stages, "worker_init", None),
+        )
         models, agg, tables = analyse(cfg, out)
         trained = trained_models(cfg)
         logs = {tm["name"]: analysis.read_log(out / "runs" / tm["name"] / "log.jsonl") for tm in trained}

@@ -75,8 +75,9 @@ def _hms(s: float) -> str:
 class Progress:
     """Sweep-level progress: which sub-run i/N, elapsed, ETA from a-priori costs rescaled by speed."""
 
-    def __init__(self, subruns: list[SubRun], out: Path, stream: Any = None) -> None:
+    def __init__(self, subruns: list[SubRun], out: Path, stream: Any = None, parallel: int = 1) -> None:
         self.subs = subruns
+        self.parallel = max(1, parallel)
         self.out = out
         self.t0 = time.monotonic()
         self.est_done: dict[str, float] = {}  # per kind: a-priori seconds of sub-runs run this session
@@ -98,7 +99,7 @@ class Progress:
                 continue
             e = self.est_done.get(s.kind, 0.0)
             total += s.est_s * (self.real_done[s.kind] / e if e > 0 else overall)
-        return total
+        return total / self.parallel  # P sub-runs at a time (each measured at its own, slower, pace)
 
     def say(self, msg: str) -> None:
         print(msg, file=self.stream, flush=True)
@@ -111,42 +112,112 @@ class Progress:
         return f"[{i:>{len(str(n))}}/{n}] {sr.kind} {sr.name}: {what} (elapsed {_hms(el)}, ETA {_hms(eta)})"
 
 
-def run_plan(subruns: list[SubRun], out: Path, execute: Execute, progress: bool = True) -> dict[str, dict]:
-    """Run every sub-run not yet done, in order; returns {key: marker + {"ran": bool}} for all of them.
+def run_one(execute: Execute, sr: SubRun, out: Path) -> dict:
+    """Execute ``sr`` and write its done-marker; a full disk becomes a DiskFullError naming the fix.
 
-    A disk-full error becomes a CofineError naming the sub-run and the fix; markers of finished
-    sub-runs are untouched, and the interrupted one resumes when the same command is run again.
+    Runs in the sweep's process or in a worker process (parallel sweeps), so the marker of a finished
+    sub-run is on disk as soon as it finishes, whatever happens to the others.
     """
-    prog = Progress(subruns, out, stream=None if progress else _Null())
+    t = time.monotonic()
+    try:
+        summary = execute(sr, out)
+        elapsed = time.monotonic() - t
+        m = {"key": sr.key, "spec": sr.spec, "meta": sr.meta, "elapsed_s": elapsed, "summary": summary}
+        atomic_write_json(marker_path(out, sr), _jsonable(m))
+    except BaseException as e:
+        if is_disk_full(e) and not isinstance(e, DiskFullError):
+            raise DiskFullError(
+                f"disk full while running sub-run {sr.key} in {out}: free space on that disk and run the "
+                f"same command again (finished sub-runs are kept and reused, {sr.key} resumes)"
+            ) from e
+        raise
+    return m
+
+
+def run_plan(
+    subruns: list[SubRun],
+    out: Path,
+    execute: Execute,
+    progress: bool = True,
+    parallel: int = 1,
+    worker_init: Callable[[], None] | None = None,
+) -> dict[str, dict]:
+    """Run every sub-run not yet done; returns {key: marker + {"ran": bool}} for all of them.
+
+    ``parallel`` = 1: in order, in this process. ``parallel`` = P > 1: up to P sub-runs at a time, each
+    in a worker process (``worker_init`` runs first in each, e.g. to set torch threads), a sub-run
+    starting as soon as its dependencies are done (plan order otherwise). On an error no new sub-run
+    starts, the running ones finish (their markers are kept), then the first error is raised. A
+    disk-full error names the sub-run and the fix; the interrupted one resumes when the same command
+    is run again.
+    """
+    prog = Progress(subruns, out, stream=None if progress else _Null(), parallel=parallel)
     markers: dict[str, dict] = {}
+    todo: list[tuple[int, SubRun]] = []
     for i, sr in enumerate(subruns, 1):
         m = read_marker(out, sr)
         if m is not None:
             markers[sr.key] = {**m, "ran": False}
             prog.say(prog.line(i, sr, "done earlier, reused"))
-            continue
-        missing = [d for d in sr.deps if d not in markers]
-        if missing:
-            raise CofineError(f"sub-run {sr.key} needs {', '.join(missing)} first; the plan is out of order")
-        prog.say(prog.line(i, sr, "started", started=True))
-        t = time.monotonic()
-        try:
-            summary = execute(sr, out)
-            elapsed = time.monotonic() - t
-            m = {"key": sr.key, "spec": sr.spec, "meta": sr.meta, "elapsed_s": elapsed, "summary": summary}
-            atomic_write_json(marker_path(out, sr), _jsonable(m))
-        except BaseException as e:
-            if is_disk_full(e) and not isinstance(e, DiskFullError):
-                raise DiskFullError(
-                    f"disk full while running sub-run {sr.key} in {out}: free space on that disk and run the "
-                    f"same command again (finished sub-runs are kept and reused, {sr.key} resumes)"
-                ) from e
-            raise
-        markers[sr.key] = {**m, "ran": True}
-        prog.record(sr, elapsed)
-        prog.say(prog.line(i, sr, f"finished in {_hms(elapsed)}"))
+        else:
+            todo.append((i, sr))
+    if parallel <= 1:
+        for i, sr in todo:
+            missing = [d for d in sr.deps if d not in markers]
+            if missing:
+                raise CofineError(
+                    f"sub-run {sr.key} needs {', '.join(missing)} first; the plan is out of order"
+                )
+            prog.say(prog.line(i, sr, "started", started=True))
+            m = run_one(execute, sr, out)
+            _finished(prog, markers, i, sr, m)
+    elif todo:
+        _run_parallel(todo, out, execute, parallel, worker_init, prog, markers)
     prog.say(f"all {len(subruns)} sub-runs done (elapsed {_hms(time.monotonic() - prog.t0)})")
     return markers
+
+
+def _finished(prog: Progress, markers: dict, i: int, sr: SubRun, m: dict) -> None:
+    markers[sr.key] = {**m, "ran": True}
+    prog.record(sr, m["elapsed_s"])
+    prog.say(prog.line(i, sr, f"finished in {_hms(m['elapsed_s'])}"))
+
+
+def _run_parallel(todo, out, execute, parallel, worker_init, prog, markers) -> None:
+    """Schedule ``todo`` on ``parallel`` spawned worker processes, respecting ``deps``."""
+    import multiprocessing
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+    keys = {sr.key for _, sr in todo} | set(markers)
+    for _, sr in todo:
+        missing = [d for d in sr.deps if d not in keys]
+        if missing:
+            raise CofineError(f"sub-run {sr.key} needs {', '.join(missing)}, which the plan does not hold")
+    pending = list(todo)
+    running: dict = {}
+    error: BaseException | None = None
+    ctx = multiprocessing.get_context("spawn")  # fork after torch's thread pools can hang the child
+    with ProcessPoolExecutor(max_workers=parallel, mp_context=ctx, initializer=worker_init) as pool:
+        while pending or running:
+            while error is None and len(running) < parallel:
+                ready = next(((i, sr) for i, sr in pending if all(d in markers for d in sr.deps)), None)
+                if ready is None:
+                    break
+                pending.remove(ready)
+                prog.say(prog.line(ready[0], ready[1], "started", started=True))
+                running[pool.submit(run_one, execute, ready[1], out)] = ready
+            if not running:
+                break
+            finished, _ = wait(running, return_when=FIRST_COMPLETED)
+            for fut in finished:
+                i, sr = running.pop(fut)
+                try:
+                    _finished(prog, markers, i, sr, fut.result())
+                except BaseException as e:
+                    prog.say(prog.line(i, sr, f"failed: {e}"))
+                    error = error or e
+    if error is not None:
+        raise error
 
 
 class _Null:

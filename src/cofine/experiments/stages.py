@@ -8,6 +8,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 import platform
@@ -98,22 +99,40 @@ def machine_description() -> str:
     return f"{cpu} ({n} cores available){gpu}, {platform.system()} {platform.release()}"
 
 
+PARALLEL_GAIN_CPU = 1.4  # placeholder, to be measured
+
+
+def set_threads(n: int | None) -> None:
+    """torch.set_num_threads(n) unless n is None (also the initializer of parallel sweep workers)."""
+    if n is not None:
+        import torch
+
+        torch.set_num_threads(n)
+
+
+def threads_per_process(threads: int | None, parallel: int) -> int | None:
+    """``runtime.threads`` if set; with P sub-runs at a time, the available cores / P; else None."""
+    if threads is not None or parallel <= 1:
+        return threads
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return max(1, cores // parallel)
+
+
 class RealStages:
     """Executes sub-runs with the project's layers. ``speed`` gives a-priori seconds for the ETA."""
 
     def __init__(self, cfg: ExperimentConfig) -> None:
         self.cfg = cfg
+        parallel = cfg.runtime.parallel
         self.runtime = {
             "device": cfg.runtime.device,
-            "progress": cfg.runtime.progress,
+            "progress": cfg.runtime.progress and parallel == 1,  # P processes' bars would interleave
             "workers": cfg.runtime.workers,
             "batch_size": cfg.runtime.score_batch_size,
-            "threads": cfg.runtime.threads,
+            "threads": threads_per_process(cfg.runtime.threads, parallel),
         }
-        if cfg.runtime.threads is not None:
-            import torch
-
-            torch.set_num_threads(cfg.runtime.threads)
+        set_threads(self.runtime["threads"])
+        self.worker_init = functools.partial(set_threads, self.runtime["threads"])
         self.speed = self._speed()
 
     def _speed(self) -> dict[str, float]:
@@ -122,8 +141,13 @@ class RealStages:
         model = self.cfg.model
         if model is not None and (model == "tiny" or model.startswith("tiny:")):
             return {"score_prompt_s": 0.004, "train_step_s": 0.05, "data_scenario_s": 0.005}
-        if torch.cuda.is_available():
-            return {"score_prompt_s": 0.01, "train_step_s": 0.15, "data_scenario_s": 0.005}
+        if torch.cuda.is_available():  # P sub-runs share the GPU: no gain assumed
+            return {
+                "score_prompt_s": 0.01,
+                "train_step_s": 0.15,
+                "data_scenario_s": 0.005,
+                "parallel_gain": 1.0,
+            }
         # measured on the 2-core AMX CPU, idle, 2 threads, embedded 270M, batch 4 (compact ~160 tokens):
         # `cofine experiment quick` on 2026-12-12 scored 11-17 prompts/s and trained at 2.1-2.4 examples/s
         compact = self.cfg.style == "compact"
@@ -131,6 +155,8 @@ class RealStages:
             "score_prompt_s": 0.08 if compact else 0.25,
             "train_step_s": 1.9 if compact else 5.0,
             "data_scenario_s": 0.005,
+            # sweep throughput of 2 sub-runs at a time, 1 thread each, over 1 at a time with 2 threads
+            "parallel_gain": 1.0 if self.cfg.runtime.parallel == 1 else PARALLEL_GAIN_CPU,
         }
 
     # ------------------------------------------------------------ planning helpers
@@ -141,7 +167,9 @@ class RealStages:
         try:
             return load_train_config(None, train_overrides(spec, out / "data", self.runtime))
         except CofineError as e:  # the training layer names its keys without the experiment's "train." prefix
-            raise CofineError(f"experiment key train.*: {e} (set it as train.<key> in the YAML or overrides)") from None
+            raise CofineError(
+                f"experiment key train.*: {e} (set it as train.<key> in the YAML or overrides)"
+            ) from None
 
     def train_steps(self, spec: dict, out: Path) -> tuple[int, int]:
         """(optimizer steps, δ recalibrations) of a training sub-run, for the ETA."""
