@@ -102,6 +102,8 @@ def test_readme_block_comes_from_results_and_replaces_only_the_block():
     block = render_readme_results(res, "runs/x")
     assert block.startswith(README_BEGIN) and block.endswith(README_END)
     assert "cofine experiment t" in block and "test box" in block and "2026-01-01" in block
+    # compute line: summed sub-run time (1.5 + 3.0 s), how many at a time, wall clock, reused ones
+    assert "0 min summed over 2 sub-runs, 1 at a time; 0 min wall clock" in block and "(1 of 2 sub-runs reused)" in block
     # Ours' help rate 0.1 and UA's 0.2 from the hand-made results, and the paper's UA row, are both there.
     assert "10.0%" in block and "20.0%" in block and "| UA | 1.138 | 12.7%" in block
     readme = f"# T\n\nintro\n\n{README_BEGIN}\nold numbers\n{README_END}\n\nafter\n"

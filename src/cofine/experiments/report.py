@@ -162,8 +162,10 @@ def render_readme_results(results: dict, run_dir: str) -> str:
             f"- date: {info['date']}; machine: {info['machine']}",
             f"- model: `{info['model_identity']}`; prompt style `{cfg['style']}`; D train {d['n_train']} / cal "
             f"{d['n_cal']} / val {d['n_val']} scenarios, D′ {d['n_ood']}; seeds {cfg['methods']['seeds']}",
-            f"- compute: {total_s / 60:.0f} min summed over {info['n_subruns']} sub-runs; all four tables, "
-            f"plots and per-family numbers in `{run_dir}/REPORT.md`",
+            f"- compute: {total_s / 60:.0f} min summed over {info['n_subruns']} sub-runs, "
+            f"{cfg.get('runtime', {}).get('parallel', 1)} at a time; {info['elapsed_s'] / 60:.0f} min wall clock "
+            f"for the last invocation ({info['n_reused']} of {info['n_subruns']} sub-runs reused); all four tables, plots and per-family "
+            f"numbers in `{run_dir}/REPORT.md`",
             "",
             render_table("table1", results["tables"]["table1"], cfg["eval"]["coverage"], d["n_val"]),
             "The paper's Table 1 (published numbers, not computed here):",
