@@ -8,8 +8,11 @@
 #   training: 2 runs x (120 steps ≈ 230 s + 3 δ on 30 M_cal scenarios ≈ 70 s + load) ≈ 2 x 5.2 min
 #   + data (< 5 s) + first-use conversion of the embedded GGUF (≈ 50 s, once) ≈ 17-18 min in all.
 # lr 2e-4 (the paper's GPU value is 5e-5): at 200 steps it gave 60.3% top-1 per step vs 56.8%.
-# Measured end to end on 2026-12-12 in a fresh clone, idle: 20 min 42 s (a little over the 20 min target).
-# On a machine shared with other jobs add runtime.threads=1 (steadier) and expect it to take longer.
+# runtime.parallel: 2 runs two sub-runs at a time with one torch thread each (a 2-thread process kept the
+# 2 cores only ~60% busy; a 1-thread training run is about as fast as a 2-thread one).
+# Measured end to end on 2026-12-12 in a fresh clone, idle: 12 min 47 s (one sub-run at a time with
+# 2 threads: 20 min 42 s).
+# On a machine shared with other jobs add runtime.parallel=1 runtime.threads=1 and expect it to take longer.
 name: quick
 model: embedded
 style: compact

@@ -99,7 +99,9 @@ def machine_description() -> str:
     return f"{cpu} ({n} cores available){gpu}, {platform.system()} {platform.release()}"
 
 
-PARALLEL_GAIN_CPU = 1.4  # placeholder, to be measured
+# `cofine experiment quick` on the 2-core CPU, 2026-12-12: 20 min 42 s one sub-run at a time (2 threads),
+# 12 min 47 s two at a time (1 thread each)
+PARALLEL_GAIN_CPU = 1.6
 
 
 def set_threads(n: int | None) -> None:
