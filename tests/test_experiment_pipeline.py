@@ -183,6 +183,41 @@ def test_parallel_sweep_failure_keeps_finished_subruns_and_resumes(tmp_path):
     assert "train/ua-l0-s1" in ran and "train/ua-l0-s0" not in ran
 
 
+class DyingStages(PidStages):
+    """Its worker process exits abruptly (as if killed) on ``fail_on``."""
+
+    def __call__(self, sr, out: Path) -> dict:
+        if sr.key == self.fail_on:
+            os._exit(3)
+        return super().__call__(sr, out)
+
+
+def test_parallel_sweep_names_the_subruns_of_a_dead_worker_and_resumes_with_other_parallel(tmp_path):
+    out = tmp_path / "exp"
+    with pytest.raises(CofineError, match=r"worker process died while running train/ua-l0-s1.*same command again"):
+        run_experiment(_cfg(["runtime.parallel=2"]), out, stages=DyingStages(fail_on="train/ua-l0-s1"))
+    assert (out / "done" / "train-ua-l0-s0.json").is_file()
+    assert not (out / "done" / "train-ua-l0-s1.json").exists()
+    res = run_experiment(_cfg(), out, stages=FakeStages())  # runtime.* may change between resumes
+    assert res["run"]["subruns"]["train/ua-l0-s1"]["ran"] and not res["run"]["subruns"]["train/ua-l0-s0"]["ran"]
+
+
+def test_parallel_plan_with_a_dependency_cycle_is_refused(tmp_path):
+    from cofine.experiments.plan import SubRun
+    from cofine.experiments.runner import run_plan
+
+    subs = [
+        SubRun("data", "a", {"n": 1}, ("data/c",)),
+        SubRun("data", "b", {"n": 1}, ("data/a",)),
+        SubRun("data", "c", {"n": 1}, ("data/b",)),
+        SubRun("data", "d", {"n": 1}),
+    ]
+    (tmp_path / "data").mkdir()
+    with pytest.raises(CofineError, match="data/a, data/b, data/c wait on each other"):
+        run_plan(subs, tmp_path, FakeStages(), progress=False, parallel=2)
+    assert (tmp_path / "done" / "data-d.json").is_file()  # what could run, ran
+
+
 def test_different_config_in_the_same_out_dir_is_refused(tmp_path):
     out = tmp_path / "exp"
     run_experiment(_cfg(), out, stages=FakeStages())

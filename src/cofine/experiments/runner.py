@@ -184,9 +184,15 @@ def _finished(prog: Progress, markers: dict, i: int, sr: SubRun, m: dict) -> Non
 
 
 def _run_parallel(todo, out, execute, parallel, worker_init, prog, markers) -> None:
-    """Schedule ``todo`` on ``parallel`` spawned worker processes, respecting ``deps``."""
+    """Schedule ``todo`` on ``parallel`` spawned worker processes, respecting ``deps``.
+
+    A KeyboardInterrupt or SIGTERM of this process stops the workers at once (the interrupted sub-runs
+    resume next time); a worker that dies (killed, out of memory) becomes a CofineError naming the
+    sub-runs that were running.
+    """
     import multiprocessing
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    from concurrent.futures.process import BrokenProcessPool
 
     keys = {sr.key for _, sr in todo} | set(markers)
     for _, sr in todo:
@@ -197,27 +203,79 @@ def _run_parallel(todo, out, execute, parallel, worker_init, prog, markers) -> N
     running: dict = {}
     error: BaseException | None = None
     ctx = multiprocessing.get_context("spawn")  # fork after torch's thread pools can hang the child
-    with ProcessPoolExecutor(max_workers=parallel, mp_context=ctx, initializer=worker_init) as pool:
-        while pending or running:
-            while error is None and len(running) < parallel:
-                ready = next(((i, sr) for i, sr in pending if all(d in markers for d in sr.deps)), None)
-                if ready is None:
+    pool = ProcessPoolExecutor(max_workers=parallel, mp_context=ctx, initializer=worker_init)
+    try:
+        with _sigterm_as_interrupt():
+            while pending or running:
+                while error is None and len(running) < parallel:
+                    ready = next(((i, sr) for i, sr in pending if all(d in markers for d in sr.deps)), None)
+                    if ready is None:
+                        break
+                    pending.remove(ready)
+                    prog.say(prog.line(ready[0], ready[1], "started", started=True))
+                    running[pool.submit(run_one, execute, ready[1], out)] = ready
+                if not running:
                     break
-                pending.remove(ready)
-                prog.say(prog.line(ready[0], ready[1], "started", started=True))
-                running[pool.submit(run_one, execute, ready[1], out)] = ready
-            if not running:
-                break
-            finished, _ = wait(running, return_when=FIRST_COMPLETED)
-            for fut in finished:
-                i, sr = running.pop(fut)
-                try:
-                    _finished(prog, markers, i, sr, fut.result())
-                except BaseException as e:
-                    prog.say(prog.line(i, sr, f"failed: {e}"))
-                    error = error or e
+                finished, _ = wait(running, return_when=FIRST_COMPLETED)
+                for fut in finished:
+                    i, sr = running.pop(fut)
+                    try:
+                        _finished(prog, markers, i, sr, fut.result())
+                    except BrokenProcessPool:
+                        lost = ", ".join([sr.key, *(s.key for _, s in running.values())])
+                        raise CofineError(
+                            f"a worker process died while running {lost} (killed or out of memory?); run the "
+                            "same command again to resume (finished sub-runs are kept), with runtime.parallel=1 "
+                            "if memory is short"
+                        ) from None
+                    except Exception as e:
+                        prog.say(prog.line(i, sr, f"failed: {e}"))
+                        error = error or e
+    except BaseException:
+        _stop_workers(pool)
+        raise
+    pool.shutdown(wait=True)
     if error is not None:
         raise error
+    if pending:
+        raise CofineError(
+            f"sub-runs {', '.join(sr.key for _, sr in pending)} wait on each other (a cycle in the plan's deps)"
+        )
+
+
+def _stop_workers(pool) -> None:
+    """Cancel what has not started and terminate the running workers (no public API terminates them)."""
+    procs = list(getattr(pool, "_processes", {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for p in procs:
+        if p.is_alive():
+            p.terminate()
+    for p in procs:
+        p.join(timeout=10)
+
+
+class _sigterm_as_interrupt:
+    """While active (main thread only), SIGTERM raises KeyboardInterrupt so the workers get stopped."""
+
+    def __enter__(self):
+        import signal
+        import threading
+
+        self.old = None
+        if threading.current_thread() is threading.main_thread():
+            self.old = signal.signal(signal.SIGTERM, self._raise)
+        return self
+
+    @staticmethod
+    def _raise(signum, frame):
+        raise KeyboardInterrupt
+
+    def __exit__(self, *exc):
+        import signal
+
+        if self.old is not None:
+            signal.signal(signal.SIGTERM, self.old)
+        return False
 
 
 class _Null:
