@@ -82,6 +82,11 @@ def train_overrides(spec: dict, data_dir: Path, runtime: dict) -> list[str]:
     return [f"{k}={_yaml_value(v)}" for k, v in {**user, **own}.items()]
 
 
+def available_cores() -> int:
+    """CPU cores this process may run on (its affinity mask where the OS has one)."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
 def machine_description() -> str:
     """CPU/GPU of this machine in words, for the report header."""
     import torch
@@ -94,7 +99,7 @@ def machine_description() -> str:
                 break
     except OSError:
         pass
-    n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    n = available_cores()
     gpu = f", GPU {torch.cuda.get_device_name(0)}" if torch.cuda.is_available() else ", no GPU"
     return f"{cpu} ({n} cores available){gpu}, {platform.system()} {platform.release()}"
 
@@ -116,8 +121,7 @@ def threads_per_process(threads: int | None, parallel: int) -> int | None:
     """``runtime.threads`` if set; with P sub-runs at a time, the available cores / P; else None."""
     if threads is not None or parallel <= 1:
         return threads
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    return max(1, cores // parallel)
+    return max(1, available_cores() // parallel)
 
 
 class RealStages:
