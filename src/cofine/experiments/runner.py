@@ -7,9 +7,12 @@ is (re)started, and the stage itself resumes what it left on disk (e.g. the trai
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import json
+import signal
 import sys
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -254,28 +257,21 @@ def _stop_workers(pool) -> None:
         p.join(timeout=10)
 
 
-class _sigterm_as_interrupt:
+@contextlib.contextmanager
+def _sigterm_as_interrupt():
     """While active (main thread only), SIGTERM raises KeyboardInterrupt so the workers get stopped."""
 
-    def __enter__(self):
-        import signal
-        import threading
-
-        self.old = None
-        if threading.current_thread() is threading.main_thread():
-            self.old = signal.signal(signal.SIGTERM, self._raise)
-        return self
-
-    @staticmethod
     def _raise(signum, frame):
         raise KeyboardInterrupt
 
-    def __exit__(self, *exc):
-        import signal
-
-        if self.old is not None:
-            signal.signal(signal.SIGTERM, self.old)
-        return False
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.signal(signal.SIGTERM, _raise)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
 
 
 class _Null:
