@@ -194,12 +194,15 @@ class DyingStages(PidStages):
 
 def test_parallel_sweep_names_the_subruns_of_a_dead_worker_and_resumes_with_other_parallel(tmp_path):
     out = tmp_path / "exp"
-    with pytest.raises(CofineError, match=r"worker process died while running train/ua-l0-s1.*same command again"):
+    # the sub-runs in flight are listed in the order the broken futures come back, and the pool kills the
+    # healthy worker too, so only "train/ua-l0-s1 is named" and "its deps had finished" are certain
+    with pytest.raises(CofineError, match=r"worker process died while running [^(]*train/ua-l0-s1[^(]* \(.*same command again"):
         run_experiment(_cfg(["runtime.parallel=2"]), out, stages=DyingStages(fail_on="train/ua-l0-s1"))
-    assert (out / "done" / "train-ua-l0-s0.json").is_file()
+    assert all((out / "done" / f"data-{s}.json").is_file() for s in ("train", "cal"))  # deps of ua-l0-s1
     assert not (out / "done" / "train-ua-l0-s1.json").exists()
     res = run_experiment(_cfg(), out, stages=FakeStages())  # runtime.* may change between resumes
-    assert res["run"]["subruns"]["train/ua-l0-s1"]["ran"] and not res["run"]["subruns"]["train/ua-l0-s0"]["ran"]
+    subs = res["run"]["subruns"]
+    assert subs["train/ua-l0-s1"]["ran"] and not subs["data/train"]["ran"]
 
 
 def test_parallel_plan_with_a_dependency_cycle_is_refused(tmp_path):
