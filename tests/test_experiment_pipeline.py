@@ -221,6 +221,55 @@ def test_parallel_plan_with_a_dependency_cycle_is_refused(tmp_path):
     assert (tmp_path / "done" / "data-d.json").is_file()  # what could run, ran
 
 
+class BreakingPool:
+    """Stands in for ProcessPoolExecutor: runs sub-runs inline, then breaks the way a killed worker does.
+
+    Call n of ``submit`` (1-based) does what ``plan[n]`` says: "run" = done future, "hang" = a future that
+    never finishes (its worker is the one that died), "break" = raise BrokenProcessPool at submit,
+    "broken" = a future whose result raises BrokenProcessPool.
+    """
+
+    plan: dict[int, str] = {}
+
+    def __init__(self, *args, **kwargs):
+        self.calls, self._processes = 0, {}
+
+    def submit(self, fn, *args):
+        from concurrent.futures import Future
+        from concurrent.futures.process import BrokenProcessPool
+
+        self.calls += 1
+        what, fut = self.plan.get(self.calls, "run"), Future()
+        if what == "break":
+            raise BrokenProcessPool("a child process terminated abruptly")
+        if what == "run":
+            fut.set_result(fn(*args))
+        elif what == "broken":
+            fut.set_exception(BrokenProcessPool("a child process terminated abruptly"))
+        return fut
+
+    def shutdown(self, wait=True, cancel_futures=False):
+        pass
+
+
+@pytest.mark.parametrize("how", ["break", "broken"])
+def test_a_pool_broken_at_submit_or_at_result_names_the_lost_subruns_and_keeps_the_finished(tmp_path, monkeypatch, how):
+    import concurrent.futures
+
+    from cofine.experiments.plan import SubRun
+    from cofine.experiments.runner import run_plan
+
+    # parallel=2: a and b are submitted together; a finishes, b's worker dies; the break shows at c's
+    # submit ("break", the CI race: the pool is marked broken before b's future is seen) or at b's result
+    monkeypatch.setattr(BreakingPool, "plan", {2: "hang", 3: "break"} if how == "break" else {2: "broken"})
+    monkeypatch.setattr(concurrent.futures, "ProcessPoolExecutor", BreakingPool)
+    subs = [SubRun("data", n, {"n": 1}) for n in ("a", "b", "c", "d")]
+    (tmp_path / "data").mkdir()
+    with pytest.raises(CofineError, match=r"worker process died while running data/b \(.*same command again"):
+        run_plan(subs, tmp_path, FakeStages(), progress=False, parallel=2)
+    assert (tmp_path / "done" / "data-a.json").is_file()
+
+
 def test_different_config_in_the_same_out_dir_is_refused(tmp_path):
     out = tmp_path / "exp"
     run_experiment(_cfg(), out, stages=FakeStages())

@@ -216,24 +216,25 @@ def _run_parallel(todo, out, execute, parallel, worker_init, prog, markers) -> N
                         break
                     pending.remove(ready)
                     prog.say(prog.line(ready[0], ready[1], "started", started=True))
-                    running[pool.submit(run_one, execute, ready[1], out)] = ready
+                    running[pool.submit(run_one, execute, ready[1], out)] = ready  # may raise BrokenProcessPool
                 if not running:
                     break
                 finished, _ = wait(running, return_when=FIRST_COMPLETED)
                 for fut in finished:
-                    i, sr = running.pop(fut)
+                    i, sr = running[fut]
                     try:
-                        _finished(prog, markers, i, sr, fut.result())
+                        m = fut.result()
                     except BrokenProcessPool:
-                        lost = ", ".join([sr.key, *(s.key for _, s in running.values())])
-                        raise CofineError(
-                            f"a worker process died while running {lost} (killed or out of memory?); run the "
-                            "same command again to resume (finished sub-runs are kept), with runtime.parallel=1 "
-                            "if memory is short"
-                        ) from None
+                        raise  # ``fut`` stays in ``running``: it is named below
                     except Exception as e:
                         prog.say(prog.line(i, sr, f"failed: {e}"))
                         error = error or e
+                    else:
+                        _finished(prog, markers, i, sr, m)
+                    del running[fut]
+    except BrokenProcessPool:
+        _stop_workers(pool)
+        raise _dead_worker_error(running, prog, markers) from None
     except BaseException:
         _stop_workers(pool)
         raise
@@ -244,6 +245,25 @@ def _run_parallel(todo, out, execute, parallel, worker_init, prog, markers) -> N
         raise CofineError(
             f"sub-runs {', '.join(sr.key for _, sr in pending)} wait on each other (a cycle in the plan's deps)"
         )
+
+
+def _dead_worker_error(running: dict, prog: Progress, markers: dict) -> CofineError:
+    """The error for a broken pool: sub-runs that had finished are recorded, the others are named.
+
+    The break can surface at ``submit`` or at any future's ``result``, in whatever order the pool
+    reports it, so the lost sub-runs are taken from every future still held.
+    """
+    lost = []
+    for fut, (i, sr) in running.items():
+        if fut.done() and not fut.cancelled() and fut.exception() is None:
+            _finished(prog, markers, i, sr, fut.result())
+        else:
+            lost.append(sr.key)
+    return CofineError(
+        f"a worker process died while running {', '.join(lost) or 'a sub-run'} (killed or out of memory?); "
+        "run the same command again to resume (finished sub-runs are kept), with runtime.parallel=1 if "
+        "memory is short"
+    )
 
 
 def _stop_workers(pool) -> None:
