@@ -10,8 +10,8 @@
 # lr 2e-4 (the paper's GPU value is 5e-5): at 200 steps it gave 60.3% top-1 per step vs 56.8%.
 # runtime.parallel: 2 runs two sub-runs at a time with one torch thread each (a 2-thread process kept the
 # 2 cores only ~60% busy; a 1-thread training run is about as fast as a 2-thread one).
-# Measured end to end on 2026-12-12 in a fresh clone, idle: 12 min 47 s (one sub-run at a time with
-# 2 threads: 20 min 42 s).
+# Measured end to end on 2026-12-12 in fresh clones, idle: 12 min 47 s and 13 min 32 s (one sub-run at a
+# time with 2 threads: 20 min 42 s).
 # On a machine shared with other jobs add runtime.parallel=1 runtime.threads=1 and expect it to take longer.
 name: quick
 model: embedded
