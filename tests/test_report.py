@@ -137,3 +137,36 @@ def test_readme_results_script_writes_block_and_refuses_missing_run(tmp_path, ca
     before = readme.read_text()
     assert mod.main([str(tmp_path / "nope"), str(readme)]) == 2
     assert "results.json not found" in capsys.readouterr().err and readme.read_text() == before
+
+
+def test_alpha_grid_past_the_calibration_size_is_flagged_full_in_curve_plot_and_report(tmp_path, monkeypatch):
+    import numpy as np
+
+    from cofine.experiments import analysis
+    from cofine.experiments.plots import plot_alpha_curves
+
+    rng = np.random.default_rng(0)
+
+    def fake_arrays(path):  # D = 4 calibration scenarios, 3 validation ones, 2 steps each
+        n = 4 if path.name == "cal.jsonl" else 3
+        probs = [0.3 * rng.dirichlet(np.ones(6), size=2) for _ in range(n)]  # (2, 6) each
+        for p in probs:  # the true actions (2, then 0) get >= 0.7: confident, small sets below k > D
+            p[0, 2] += 0.7
+            p[1, 0] += 0.7
+        return {"model": "tiny:0"}, probs, [np.array([2, 0])] * n, ["GoTo"] * n
+
+    monkeypatch.setattr(analysis, "_arrays", fake_arrays)
+    (tmp_path / "val.jsonl").touch()
+    # k = ceil(5 (1-α)): 3 and 4 <= D at 1-α = 0.5, 0.8; 5 > D at 0.9 -> q̂ = +∞, all six options in every set
+    m = analysis.evaluate_model(tmp_path, [0.8], [0.5, 0.8, 0.9], 0.8)
+    assert m["curve"]["full_sets"] == [False, False, True]
+    assert m["curve"]["val"]["set_size"][2] == 6.0 and m["curve"]["val"]["set_size"][1] < 6.0
+    agg = analysis.aggregate({"a": m, "b": m}, {"ua": ["a", "b"]}, "std")
+    assert agg["ua"]["curve"]["full_sets"] == [False, False, True]
+    assert plot_alpha_curves(agg, tmp_path / "curves.png", 0.8).stat().st_size > 1000
+    from cofine.experiments.report import _full_sets_note
+
+    assert "From 1−α = 90 % on (hatched), k = ⌈(D+1)(1−α)⌉ exceeds" in _full_sets_note(agg)
+    assert _full_sets_note(analysis.aggregate({"a": m}, {"ua": ["a"]}, "std")) != ""
+    m["curve"]["full_sets"] = [False] * 3
+    assert _full_sets_note(analysis.aggregate({"a": m}, {"ua": ["a"]}, "std")) == ""

@@ -53,7 +53,7 @@ def evaluate_model(
     """All metrics of one model from ``score_dir/{cal,val[,ood]}.jsonl``.
 
     Returns {"model", "adapter", "levels": {"0.95": {calibration fields, "val": metrics, "ood": metrics}},
-    "curve": {"coverage_target": grid, "val": {metric: [...]}}, "set_size_hist": {"val": [count of |C|=0..6]}}.
+    "curve": {"coverage_target": grid, "val": {metric: [...]}, "full_sets": [k > D, ...]}, "set_size_hist": {"val": [count of |C|=0..6]}}.
     """
     header, cal_p, cal_a, _ = _arrays(score_dir / "cal.jsonl")
     evals: dict[str, tuple] = {"val": _arrays(score_dir / "val.jsonl")}
@@ -74,6 +74,7 @@ def evaluate_model(
     out["curve"] = {
         "coverage_target": [float(g) for g in grid],
         "val": {m: [float(r[m]) for r in rows] for m in CURVE_METRICS},
+        "full_sets": [bool(r["full_sets"]) for r in rows],  # k > D: q̂ = +∞, every set is all options
     }
     delta = out["levels"][level_key(main_level)]["delta"]
     out["set_size_hist"] = {
@@ -147,6 +148,7 @@ def aggregate(models: dict[str, dict], groups: dict[str, list[str]], spread: str
                 "mean": curves,
                 "min": curves_lo,
                 "max": curves_hi,
+                "full_sets": np.any([x["curve"].get("full_sets", []) for x in ms], axis=0).tolist(),
             },
             "set_size_hist": hist,
         }

@@ -99,12 +99,25 @@ def plot_alpha_curves(agg: dict, path: Path, main_level: float) -> Path:
         else:
             ax.set_ylim(0.0, 6.1)
         ax.axvline(100 * main_level, color="grey", ls=":", lw=1)
+        _mark_full_sets(ax, agg)
         ax.set_xlabel("1−α (%)")
         ax.set_ylabel(title + (" (%)" if scale == 100.0 else ""))
         ax.set_title(title + " vs 1−α (validation, D)")
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=9)
     return _save(fig, path)
+
+
+def _mark_full_sets(ax, agg: dict) -> None:
+    """Hatch the 1−α range where k = ⌈(D+1)(1−α)⌉ > D: Algorithm 1 has q̂ = +∞ there, every set is full."""
+    for g in agg:
+        c = agg[g]["curve"]
+        full = np.asarray(c.get("full_sets", []), dtype=bool)
+        if full.any():
+            x = 100.0 * np.asarray(c["coverage_target"])
+            ax.axvspan(x[full].min() - 0.25, x.max() + 0.25, color="grey", alpha=0.12, hatch="//", lw=0,
+                       label="k > D: all sets full")
+            return
 
 
 def plot_training_curves(logs: dict[str, list[dict]], groups: dict[str, str], path: Path) -> Path | None:

@@ -22,6 +22,19 @@ FIGURES = (
 )
 
 
+def _full_sets_note(agg: dict) -> str:
+    """' From 1−α = x % on (hatched), k > D: ...' when the α-grid reaches past the calibration set's size."""
+    for a in agg.values():
+        c = a["curve"]
+        full = [x for x, f in zip(c["coverage_target"], c.get("full_sets", []), strict=False) if f]
+        if full:
+            return (
+                f" From 1−α = {100 * min(full):g} % on (hatched), k = ⌈(D+1)(1−α)⌉ exceeds the D calibration "
+                "scenarios, so Algorithm 1 gives q̂ = +∞ and every set is the full action set."
+            )
+    return ""
+
+
 def _family_table(agg: dict, groups: list[str], lk: str, split: str) -> str:
     body = []
     for g in groups:
@@ -95,10 +108,11 @@ def render_report(results: dict, figures: dict[str, Path]) -> str:
     if "table4" in t:
         lines.append(render_table("table4", t["table4"], cov, d["n_ood"]))
     lines += ["## Figures", ""]
+    agg = results["groups"]
     for fname, caption in FIGURES:
         if fname in figures:
-            lines += [f"**{caption}.**", "", f"![{caption}]({fname})", ""]
-    agg = results["groups"]
+            lines += [f"**{caption}.**{_full_sets_note(agg) if fname == 'alpha_curves.png' else ''}", ""]
+            lines += [f"![{caption}]({fname})", ""]
     t1_groups = [r["group"] for r in t["table1"]["rows"]]
     lines += [
         "## Appendix A: per-family breakdown",
