@@ -128,3 +128,12 @@ def test_threads_per_process_splits_the_cores_between_parallel_subruns():
 def test_parallel_must_be_positive():
     with pytest.raises(CofineError, match="runtime.parallel"):
         load_experiment_config("smoke", ["runtime.parallel=0"])
+
+
+def test_bad_family_or_missing_model_fails_before_the_run_folder_is_claimed(tmp_path, capsys):
+    with pytest.raises(CofineError, match=r"data.families: unknown mission family 'Foo'; choose from GoTo"):
+        load_experiment_config("smoke", ["data.families=[Foo]"])
+    out = tmp_path / "run"
+    assert main(["experiment", "smoke", "--out", str(out), f"model={tmp_path / 'nosuch'}"]) == 2
+    assert "does not exist; pass an existing folder" in capsys.readouterr().err
+    assert not out.exists()  # nothing claimed: the fixed command may use the same --out

@@ -277,6 +277,12 @@ def test_different_config_in_the_same_out_dir_is_refused(tmp_path):
         run_experiment(_cfg(["data.n_val=41"]), out, stages=FakeStages())
     # runtime keys may change between resumes
     run_experiment(_cfg(["runtime.score_batch_size=3"]), out, stages=FakeStages())
+    # so may the analysis-only eval keys: the tables are rebuilt from the scores on disk, nothing re-runs
+    fake = FakeStages()
+    res = run_experiment(_cfg(["eval.spread=minmax", "eval.table2_coverages=[0.85,0.9]"]), out, stages=fake)
+    assert fake.calls == [] and [b["coverage_target"] for b in res["tables"]["table2"]["levels"]] == [0.85, 0.9]
+    with pytest.raises(CofineError, match=r"different config \(eval.coverage: 0.95 -> 0.9\)"):
+        run_experiment(_cfg(["eval.coverage=0.9"]), out, stages=FakeStages())  # CoFine trains at 1−α
 
 
 def test_non_experiment_folder_is_refused(tmp_path):

@@ -136,6 +136,13 @@ def _validate(cfg: ExperimentConfig) -> ExperimentConfig:
         raise CofineError("methods.seeds must be a non-empty list of distinct integers")
     if not m.ua:
         raise CofineError("methods.ua must be true: every table reports relative change against UA")
+    if d.families is not None:
+        from cofine.envs.dataset import check_families
+
+        try:
+            check_families(d.families)
+        except CofineError as err:
+            raise CofineError(f"data.families: {err}") from None
     for key in ("n_train", "n_cal", "n_val", "n_ood"):
         if getattr(d, key) < 0 or (key != "n_ood" and getattr(d, key) == 0):
             raise CofineError(f"data.{key} must be positive, got {getattr(d, key)}")
@@ -155,10 +162,22 @@ def load_experiment_config(name_or_path: str, overrides: list[str] | None = None
     return _validate(load_config(ExperimentConfig, resolve_config_path(name_or_path), overrides))
 
 
+ANALYSIS_ONLY_EVAL_KEYS = ("table2_coverages", "curve_min", "curve_max", "curve_step", "spread")
+"""eval.* keys read only when the tables are built from the scores on disk (not by any sub-run)."""
+
+
 def defining_dict(cfg: ExperimentConfig) -> dict:
-    """The resolved config without the ``runtime`` section: what a run folder's results depend on."""
-    d = to_dict(cfg)
-    d.pop("runtime", None)
+    """What a run folder's sub-runs depend on: the resolved config without ``runtime`` and without the
+    analysis-only eval keys (changing those on a finished run just rebuilds the tables and plots)."""
+    return strip_non_defining(to_dict(cfg))
+
+
+def strip_non_defining(config: dict) -> dict:
+    """``config`` (a resolved config as a dict, e.g. one saved by an older version) less the keys that
+    may change between resumes of one run folder."""
+    d = {k: (dict(v) if isinstance(v, dict) else v) for k, v in config.items() if k != "runtime"}
+    for k in ANALYSIS_ONLY_EVAL_KEYS:
+        d.get("eval", {}).pop(k, None)
     return d
 
 

@@ -25,7 +25,13 @@ import yaml
 from cofine.config import to_dict
 from cofine.errors import CofineError
 from cofine.experiments import analysis, plots
-from cofine.experiments.config import ExperimentConfig, defining_dict, diff_keys, resolve_model
+from cofine.experiments.config import (
+    ExperimentConfig,
+    defining_dict,
+    diff_keys,
+    resolve_model,
+    strip_non_defining,
+)
 from cofine.experiments.plan import plan_subruns, trained_models
 from cofine.experiments.report import write_report
 from cofine.experiments.runner import DiskFullError, is_disk_full, run_plan
@@ -55,13 +61,14 @@ def prepare_out(cfg: ExperimentConfig, out: Path, model: str | None) -> None:
             ) from None
         if not isinstance(saved, dict):
             raise CofineError(f"{state_path} is not a JSON object; restore it, or pass a new --out")
-        diff = diff_keys(saved.get("config", {}), want["config"])
+        old, new = strip_non_defining(saved.get("config", {})), want["config"]
+        diff = diff_keys(old, new)
         if diff:
-            old, new = saved.get("config", {}), want["config"]
             what = "; ".join(f"{k}: {_short(_get(old, k))} -> {_short(_get(new, k))}" for k in diff[:6])
             raise CofineError(
                 f"output folder {out} holds a run of a different config ({what}); pass a new --out for this "
-                "config, or run the same config again to resume that run"
+                f"config (or delete {out} if its sub-runs are not needed), or run the same config again to "
+                "resume that run"
             )
         if saved.get("resolved_model") != model:
             raise CofineError(

@@ -190,10 +190,15 @@ class RealStages:
         return t.optim.epochs * per_epoch, math.ceil(t.optim.epochs / t.conformal.K)
 
     def check(self, subruns: list[SubRun], out: Path) -> None:
-        """Validate every training config before anything runs (unknown train.* keys fail early)."""
+        """Validate every training config and the model before anything runs (unknown train.* keys, a
+        missing model path fail before the run folder is claimed)."""
+        from cofine.scoring import check_model
+
         for sr in subruns:
             if sr.kind == "train":
                 self.train_config(sr.spec, out)
+        for model in sorted({sr.spec["model"] for sr in subruns if sr.kind == "score"}, key=str):
+            check_model(model)
 
     # ------------------------------------------------------------ execution
 

@@ -316,6 +316,16 @@ def _source(name: str) -> _Source:
     return _hub_or_local(name)
 
 
+def check_model(model: str | None = None) -> str:
+    """The identity of ``model`` after the checks ``load_model`` makes before any weights are read (a
+    missing local path, a Hugging Face id not in the cache, options that are not single tokens);
+    raises a one-line CofineError. Cheap: config and tokenizer only."""
+    name = EMBEDDED if model in (None, "", EMBEDDED) else model
+    src = _source(name)
+    check_option_tokens(src.tokenizer)
+    return src.identity
+
+
 def load_model(
     model: str | None = None,
     adapter: str | None = None,
