@@ -170,3 +170,18 @@ def test_alpha_grid_past_the_calibration_size_is_flagged_full_in_curve_plot_and_
     assert _full_sets_note(analysis.aggregate({"a": m}, {"ua": ["a"]}, "std")) != ""
     m["curve"]["full_sets"] = [False] * 3
     assert _full_sets_note(analysis.aggregate({"a": m}, {"ua": ["a"]}, "std")) == ""
+
+
+def test_table_rows_at_a_level_with_k_above_d_are_marked_and_explained():
+    from cofine.experiments.tables import render_table
+
+    models = {"ua-l0-s0": _model(0.2), "cofine-l0.1-s0": _model(0.1)}
+    for m in models.values():
+        m["levels"] = {k: dict(v) for k, v in m["levels"].items()}
+        m["levels"]["0.96"]["full_sets"] = True  # as if D were too small for 1−α = 0.96
+    agg = aggregate(models, {"ua": ["ua-l0-s0"], "cofine-l0.1": ["cofine-l0.1-s0"]}, "std")
+    tables = build_tables(agg, 0.95, [0.85, 0.96], 0.1)
+    t2 = render_table("table2", tables["table2"], 0.95)
+    assert "| 96% | UA † |" in t2 and "|  | Ours † |" in t2 and "| 85% | UA |" in t2
+    assert "† k = ⌈(D+1)(1−α)⌉ exceeds the D calibration scenarios" in t2
+    assert "†" not in render_table("table1", tables["table1"], 0.95)

@@ -116,7 +116,10 @@ def aggregate(models: dict[str, dict], groups: dict[str, list[str]], spread: str
             continue
         levels: dict[str, Any] = {}
         for lk in ms[0]["levels"]:
-            levels[lk] = {"delta": stats([m["levels"][lk]["delta"] for m in ms], spread)}
+            levels[lk] = {
+                "delta": stats([m["levels"][lk]["delta"] for m in ms], spread),
+                "full_sets": any(m["levels"][lk].get("full_sets", False) for m in ms),  # k > D: all sets full
+            }
             for split in ("val", "ood"):
                 if split not in ms[0]["levels"][lk]:
                     continue
@@ -158,6 +161,7 @@ def aggregate(models: dict[str, dict], groups: dict[str, list[str]], spread: str
 def _row(agg: dict, group: str, label: str, lk: str, split: str, ua: dict | None) -> dict:
     cell = agg[group]["levels"][lk][split]
     row = {"label": label, "group": group, "n_seeds": cell["set_size"]["n"]}
+    row["full_sets"] = bool(agg[group]["levels"][lk].get("full_sets", False))
     row["stats"] = {k: cell[k] for k in TABLE_METRICS + EXTRA_METRICS}
     row["rel"] = (
         {k: rel_change(cell[k]["mean"], ua[k]["mean"]) for k in TABLE_METRICS + EXTRA_METRICS}

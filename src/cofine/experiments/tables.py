@@ -69,9 +69,20 @@ def row_cells(row: dict, columns: Sequence[tuple[str, str, str, int]] = COLUMNS)
     ]
 
 
+FULL_SETS_MARK = "†"
+FULL_SETS_NOTE = (
+    f"{FULL_SETS_MARK} k = ⌈(D+1)(1−α)⌉ exceeds the D calibration scenarios: Algorithm 1 gives q̂ = +∞, every "
+    "set is the full action set by construction (not a property of the model); calibrate on more scenarios"
+)
+
+
+def _label(row: dict) -> str:
+    return row["label"] + (f" {FULL_SETS_MARK}" if row.get("full_sets") else "")
+
+
 def method_table(rows: Sequence[dict], columns: Sequence[tuple[str, str, str, int]] = COLUMNS) -> str:
     """Method | Set Size ↓ | Help Rate ↓ | Coverage | Verification Rate ↑ (Tables 1, 3, 4)."""
-    body = [[r["label"], *row_cells(r, columns)] for r in rows]
+    body = [[_label(r), *row_cells(r, columns)] for r in rows]
     return _md(["Method", *(c[1] for c in columns)], body)
 
 
@@ -81,7 +92,7 @@ def level_table(blocks: Sequence[dict], columns: Sequence[tuple[str, str, str, i
     for b in blocks:
         for i, r in enumerate(b["rows"]):
             lvl = f"{100 * b['coverage_target']:g}%" if i == 0 else ""
-            body.append([lvl, r["label"], *row_cells(r, columns)])
+            body.append([lvl, _label(r), *row_cells(r, columns)])
     return _md(["1−α", "Method", *(c[1] for c in columns)], body, left=2)
 
 
@@ -119,4 +130,5 @@ def render_table(name: str, table: dict, cov: float, n_val: int | None = None) -
         rows = table["rows"]
         body = method_table(rows)
     where = f" {n_val} scenarios." if n_val else ""
-    return f"**{title}.** {cap}{where}\n\n{body}\n\n_{spread_note(rows)}._\n"
+    full = f" {FULL_SETS_NOTE}." if any(r.get("full_sets") for r in rows) else ""
+    return f"**{title}.** {cap}{where}\n\n{body}\n\n_{spread_note(rows)}.{full}_\n"
