@@ -358,3 +358,25 @@ def test_disk_full_while_writing_the_report_names_the_fix(tmp_path, monkeypatch)
     with pytest.raises(CofineError, match="disk full while writing to .*finished sub-runs are kept"):
         run_experiment(_cfg(), out, stages=FakeStages())
     assert any((out / "done").iterdir())
+
+
+def test_parallel_eta_counts_every_unfinished_subrun_and_the_rest_of_the_running_ones(tmp_path, monkeypatch):
+    import io
+
+    from cofine.experiments import runner
+    from cofine.experiments.plan import SubRun
+
+    clock = [1000.0]
+    monkeypatch.setattr(runner.time, "monotonic", lambda: clock[0])
+    a = SubRun("train", "a", {}, (), est_s=100.0)
+    b = SubRun("score", "a", {}, ("train/a",), est_s=50.0)
+    c = SubRun("train", "c", {}, (), est_s=100.0)
+    prog = runner.Progress([a, b, c], tmp_path, stream=io.StringIO(), parallel=2)
+    prog.line(1, a, "started", started=True)
+    prog.line(3, c, "started", started=True)  # c starts before b (b waits on a): b still counts
+    assert prog.eta() == pytest.approx((100 + 50 + 100) / 2)
+    clock[0] += 40.0  # a and c have run 40 s of their 100 s
+    assert prog.eta() == pytest.approx((60 + 50 + 60) / 2)
+    runner.atomic_write_json(runner.marker_path(tmp_path, a), {"spec": {}})
+    prog.record(a, 40.0)  # train ran at 0.4× its estimate: c's cost is 40 s (all run), score (not run yet)
+    assert prog.eta() == pytest.approx((0.4 * 50 + 0.0) / 2)  # gets the overall ratio 0.4

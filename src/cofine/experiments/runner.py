@@ -85,33 +85,39 @@ class Progress:
         self.t0 = time.monotonic()
         self.est_done: dict[str, float] = {}  # per kind: a-priori seconds of sub-runs run this session
         self.real_done: dict[str, float] = {}  # per kind: their measured seconds
+        self.running: dict[str, float] = {}  # key -> monotonic start time of the sub-runs running now
         self.stream = stream if stream is not None else sys.stderr
 
     def record(self, sr: SubRun, elapsed: float) -> None:
         self.est_done[sr.kind] = self.est_done.get(sr.kind, 0.0) + sr.est_s
         self.real_done[sr.kind] = self.real_done.get(sr.kind, 0.0) + elapsed
+        self.running.pop(sr.key, None)
 
-    def eta(self, remaining: list[SubRun]) -> float:
-        """Remaining a-priori cost, rescaled per kind by measured/estimated time (kinds not yet run: by
-        the overall ratio once >= 30 s of estimated work ran, else as estimated)."""
+    def eta(self) -> float:
+        """Cost of every sub-run not finished yet (a running one: less the time it has run), a-priori
+        costs rescaled per kind by measured/estimated time (kinds not yet run: by the overall ratio once
+        >= 30 s of estimated work ran, else as estimated); divided by the sub-runs run at a time."""
         est, real = sum(self.est_done.values()), sum(self.real_done.values())
         overall = real / est if est >= 30.0 else 1.0  # a few seconds of data say little about training
-        total = 0.0
-        for s in remaining:
+        now, total = time.monotonic(), 0.0
+        for s in self.subs:
             if marker_path(self.out, s).is_file():
                 continue
             e = self.est_done.get(s.kind, 0.0)
-            total += s.est_s * (self.real_done[s.kind] / e if e > 0 else overall)
+            cost = s.est_s * (self.real_done[s.kind] / e if e > 0 else overall)
+            total += max(0.0, cost - (now - self.running[s.key])) if s.key in self.running else cost
         return total / self.parallel  # P sub-runs at a time (each measured at its own, slower, pace)
 
     def say(self, msg: str) -> None:
         print(msg, file=self.stream, flush=True)
 
     def line(self, i: int, sr: SubRun, what: str, started: bool = False) -> str:
-        """``[i/N] kind name: what (elapsed, ETA)``; the ETA counts ``sr`` itself while it is starting."""
+        """``[i/N] kind name: what (elapsed, ETA)``; ``started`` marks ``sr`` as running from now."""
         n = len(self.subs)
         el = time.monotonic() - self.t0
-        eta = self.eta(self.subs[i - 1 if started else i :])
+        if started:
+            self.running[sr.key] = time.monotonic()
+        eta = self.eta()
         return f"[{i:>{len(str(n))}}/{n}] {sr.kind} {sr.name}: {what} (elapsed {_hms(el)}, ETA {_hms(eta)})"
 
 
