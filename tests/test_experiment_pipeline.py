@@ -380,3 +380,21 @@ def test_parallel_eta_counts_every_unfinished_subrun_and_the_rest_of_the_running
     runner.atomic_write_json(runner.marker_path(tmp_path, a), {"spec": {}})
     prog.record(a, 40.0)  # train ran at 0.4× its estimate: c's cost is 40 s (all run), score (not run yet)
     assert prog.eta() == pytest.approx((0.4 * 50 + 0.0) / 2)  # gets the overall ratio 0.4
+
+
+def test_invocation_history_keeps_the_wall_clock_of_the_runs_that_ran_subruns(tmp_path, capsys):
+    out = tmp_path / "exp"
+    first = run_experiment(_cfg(), out, stages=FakeStages())
+    again = run_experiment(_cfg(), out, stages=FakeStages())  # everything reused: a re-analysis
+    hist = again["run"]["invocations"]
+    assert [h["n_ran"] for h in hist] == [first["run"]["n_subruns"], 0]
+    assert hist[0]["elapsed_s"] == first["run"]["elapsed_s"]
+    assert json.loads((out / "invocations.json").read_text())["invocations"] == hist
+    # a folder from before the history: it starts from the last results.json
+    (out / "invocations.json").unlink()
+    third = run_experiment(_cfg(), out, stages=FakeStages())
+    assert [h["n_ran"] for h in third["run"]["invocations"]] == [0, 0]
+    (out / "invocations.json").write_text("{not json")  # a finished sweep never fails over its history
+    fourth = run_experiment(_cfg(), out, stages=FakeStages())
+    assert [h["n_ran"] for h in fourth["run"]["invocations"]] == [0]
+    assert "unreadable; starting a new wall-clock history" in capsys.readouterr().err

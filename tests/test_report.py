@@ -102,8 +102,20 @@ def test_readme_block_comes_from_results_and_replaces_only_the_block():
     block = render_readme_results(res, "runs/x")
     assert block.startswith(README_BEGIN) and block.endswith(README_END)
     assert "cofine experiment t" in block and "test box" in block and "2026-01-01" in block
-    # compute line: summed sub-run time (1.5 + 3.0 s), how many at a time, wall clock, reused ones
-    assert "0 min summed over 2 sub-runs, 1 at a time; 0 min wall clock" in block and "(1 of 2 sub-runs reused)" in block
+    # compute line: summed sub-run time (1.5 + 3.0 s), how many at a time, wall clock (no history: this run's)
+    assert "0 min summed over 2 sub-runs, 1 at a time; 0 min wall clock over the 1 invocation(s)" in block
+    # with a history: the wall clock of the invocations that ran sub-runs, not of a later re-analysis
+    res["run"]["invocations"] = [
+        {"date": "2026-01-01T00:00:00+00:00", "elapsed_s": 3000.0, "n_ran": 2},
+        {"date": "2026-01-02T00:00:00+00:00", "elapsed_s": 600.0, "n_ran": 1},
+        {"date": "2026-01-03T00:00:00+00:00", "elapsed_s": 9.0, "n_ran": 0},
+    ]
+    res["run"]["date"] = "2026-01-03T00:00:00+00:00"
+    hist = render_readme_results(res, "runs/x")
+    assert "60 min wall clock over the 2 invocation(s) that ran sub-runs" in hist
+    assert "date: 2026-01-02T00:00:00+00:00; tables rebuilt from its scores on 2026-01-03" in hist
+    # the comparison with the paper is computed, not typed: Ours' help 0.1 < UA's 0.2 in the hand-made results
+    assert "CoFine asks for help less often: CoFine's help rate 10.0 % against UA's 20.0 %, −50.00 %" in block
     # Ours' help rate 0.1 and UA's 0.2 from the hand-made results, and the paper's UA row, are both there.
     assert "10.0%" in block and "20.0%" in block and "| UA | 1.138 | 12.7%" in block
     readme = f"# T\n\nintro\n\n{README_BEGIN}\nold numbers\n{README_END}\n\nafter\n"
@@ -185,3 +197,30 @@ def test_table_rows_at_a_level_with_k_above_d_are_marked_and_explained():
     assert "| 96% | UA † |" in t2 and "|  | Ours † |" in t2 and "| 85% | UA |" in t2
     assert "† k = ⌈(D+1)(1−α)⌉ exceeds the D calibration scenarios" in t2
     assert "†" not in render_table("table1", tables["table1"], 0.95)
+
+
+def test_comparison_with_the_paper_files_each_finding_by_the_runs_numbers():
+    from cofine.experiments.verdict import compare_with_paper
+
+    res = _results()
+    agree, differ, why = compare_with_paper(res)
+    text = " ".join(agree)
+    # the config names 3 seeds, the hand-made rows have one: said so
+    assert "CoFine's sets are smaller than UA's at 1−α = 0.95 (Table 1): −8.33 % (one seed), paper −2.54 %" in text
+    assert "UI is the worst fine-tuned method" in text and "coverage holds the 95.0 % target" in text
+    assert differ == [] and why == ""  # the hand-made models carry no argmax counts
+    # flip: UA better than Ours, coverage below target, one action ranked first everywhere
+    res_models = {"ua-l0-s0": _model(0.1), "ui-s0": _model(0.9), "cofine-l0.1-s0": _model(0.2)}
+    for m in res_models.values():
+        m["levels"] = {k: {**v, "val": {**v["val"], "coverage": 0.90}} for k, v in m["levels"].items()}
+        m["argmax_counts"] = {"val": [0, 0, 100, 0, 0, 0]}
+        m["expert_counts"] = {"val": [20, 20, 57, 3, 0, 0]}
+    groups = {"ua": ["ua-l0-s0"], "ui": ["ui-s0"], "cofine-l0.1": ["cofine-l0.1-s0"]}
+    agg = aggregate(res_models, groups, "std")
+    res2 = {**res, "groups": agg, "models": res_models, "tables": build_tables(agg, 0.95, [0.85, 0.9, 0.96], 0.1)}
+    agree, differ, why = compare_with_paper(res2)
+    text = " ".join(differ)
+    assert "CoFine's sets are not smaller than UA's at 1−α = 0.95 (Table 1): +9.09 % (one seed)" in text
+    assert "coverage came out below the 95.0 % target: 90.0 % (UA, 4.6 s.e. below)" in text and "n = 400 validation" in text
+    assert "(UA's at 100; CoFine's at 100 of the 100 validation steps" in why
+    assert "“go forward”, the expert's action at 57.0 % of them" in why

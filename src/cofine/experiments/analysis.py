@@ -53,7 +53,8 @@ def evaluate_model(
     """All metrics of one model from ``score_dir/{cal,val[,ood]}.jsonl``.
 
     Returns {"model", "adapter", "levels": {"0.95": {calibration fields, "val": metrics, "ood": metrics}},
-    "curve": {"coverage_target": grid, "val": {metric: [...]}, "full_sets": [k > D, ...]}, "set_size_hist": {"val": [count of |C|=0..6]}}.
+    "curve": {"coverage_target": grid, "val": {metric: [...]}, "full_sets": [k > D, ...]}, "set_size_hist": {"val": [count of |C|=0..6]},
+    "argmax_counts" / "expert_counts": {"val": [steps whose top-ranked / expert action is 0..5]}}.
     """
     header, cal_p, cal_a, _ = _arrays(score_dir / "cal.jsonl")
     evals: dict[str, tuple] = {"val": _arrays(score_dir / "val.jsonl")}
@@ -77,6 +78,16 @@ def evaluate_model(
         "full_sets": [bool(r["full_sets"]) for r in rows],  # k > D: q̂ = +∞, every set is all options
     }
     delta = out["levels"][level_key(main_level)]["delta"]
+    # which action the model ranks first, and which the expert took, over all steps (a model of the
+    # action prior picks one action everywhere)
+    out["argmax_counts"] = {
+        split: np.bincount(np.concatenate(p).argmax(axis=1), minlength=NUM_ACTIONS).astype(int).tolist()
+        for split, (_, p, _, _) in evals.items()
+    }
+    out["expert_counts"] = {
+        split: np.bincount(np.concatenate(a), minlength=NUM_ACTIONS).astype(int).tolist()
+        for split, (_, _, a, _) in evals.items()
+    }
     out["set_size_hist"] = {
         split: np.bincount(prediction_sets(np.concatenate(p), delta).sum(axis=1), minlength=NUM_ACTIONS + 1)
         .astype(int)

@@ -165,11 +165,13 @@ def run_experiment(
         logs = {tm["name"]: analysis.read_log(out / "runs" / tm["name"] / "log.jsonl") for tm in trained}
         groups_of = {tm["name"]: tm["group"] for tm in trained}
         figures = make_figures(cfg, out, agg, logs, groups_of)
+        info = _run_info(cfg, out, command, model, note, models, markers, stages, time.monotonic() - t0)
+        info["invocations"] = record_invocation(out, info, cfg.runtime.parallel)
         results = {
             "kind": "cofine-experiment-results",
             "schema": 1,
             "config": to_dict(cfg),
-            "run": _run_info(cfg, out, command, model, note, models, markers, stages, time.monotonic() - t0),
+            "run": info,
             "tables": tables,
             "groups": agg,
             "models": models,
@@ -186,6 +188,39 @@ def run_experiment(
             ) from e
         raise
     return results
+
+
+INVOCATIONS = "invocations.json"
+
+
+def record_invocation(out: Path, info: dict, parallel: int) -> list[dict]:
+    """Append this invocation (date, wall clock, sub-runs run / reused) to ``out/invocations.json`` and
+    return the whole history, so a later re-analysis (everything reused) keeps the run's real wall clock.
+
+    A folder written before this history existed starts it from its last results.json.
+    """
+    path = out / INVOCATIONS
+    history: list[dict] = []
+    if path.is_file():
+        try:
+            history = json.loads(path.read_text(encoding="utf-8"))["invocations"]
+        except (ValueError, KeyError, TypeError, OSError):  # never fail a finished sweep over its history
+            print(f"cofine experiment: {path} is unreadable; starting a new wall-clock history", file=sys.stderr)
+    elif (out / "results.json").is_file():
+        try:
+            old = json.loads((out / "results.json").read_text(encoding="utf-8"))
+            history = [_invocation(old["run"], old.get("config", {}).get("runtime", {}).get("parallel"))]
+        except (ValueError, KeyError, TypeError, OSError):
+            history = []
+    history.append(_invocation(info, parallel))
+    atomic_write_json(path, {"invocations": history})
+    return history
+
+
+def _invocation(info: dict, parallel: int | None) -> dict:
+    n_ran = sum(1 for v in info.get("subruns", {}).values() if v.get("ran"))
+    return {"date": info.get("date"), "elapsed_s": info.get("elapsed_s"), "n_ran": n_ran,
+            "n_reused": info.get("n_reused"), "parallel": parallel}
 
 
 def _run_info(cfg, out, command, model, note, models, markers, stages, elapsed) -> dict:

@@ -8,6 +8,7 @@ from cofine.experiments.analysis import TABLE_METRICS, level_key
 from cofine.experiments.paper_reference import PAPER_NOTE, PAPER_TABLE1
 from cofine.experiments.plots import label_of
 from cofine.experiments.tables import COLUMNS, EXTRA_COLUMNS, _md, fmt_cell, render_table
+from cofine.experiments.verdict import render_comparison
 from cofine.io import atomic_write_text
 
 FIGURES = (
@@ -88,7 +89,8 @@ def render_report(results: dict, figures: dict[str, Path]) -> str:
         f"- data: D (babyai) train {d['n_train']} / cal {d['n_cal']} / val {d['n_val']} scenarios, "
         f"D′ (minicity) val {d['n_ood']}; prompt style `{cfg['style']}`; data seed {d['seed']}",
         f"- seeds: {cfg['methods']['seeds']}; λ (Ours) = {cfg['methods']['main_lambda']:g}; sub-runs: "
-        f"{info['n_subruns']} ({info['n_reused']} reused); sweep time {info['elapsed_s'] / 60:.1f} min this invocation",
+        f"{info['n_subruns']} ({info['n_reused']} reused); sweep time {info['elapsed_s'] / 60:.1f} min this invocation, "
+        f"{wall_clock(info)[0] / 60:.1f} min over the invocations that ran sub-runs",
         "- all numbers are in `results.json`; every model is calibrated on M_cal (Algorithm 1) at each 1−α and "
         "evaluated offline on the expert trajectories of the validation scenarios (§4.1 metrics).",
         "",
@@ -107,7 +109,7 @@ def render_report(results: dict, figures: dict[str, Path]) -> str:
     lines.append(render_table("table3", t["table3"], cov, d["n_val"]))
     if "table4" in t:
         lines.append(render_table("table4", t["table4"], cov, d["n_ood"]))
-    lines += ["## Figures", ""]
+    lines += ["## Against the paper", "", render_comparison(results), "## Figures", ""]
     agg = results["groups"]
     for fname, caption in FIGURES:
         if fname in figures:
@@ -166,6 +168,8 @@ def render_readme_results(results: dict, run_dir: str) -> str:
     cfg, info = results["config"], results["run"]
     d = cfg["data"]
     total_s = sum(v["elapsed_s"] for v in info["subruns"].values())
+    wall_s, ran, last_date = wall_clock(info)
+    rebuilt = f"; tables rebuilt from its scores on {info['date']}" if info["date"] != last_date else ""
     return "\n".join(
         [
             README_BEGIN,
@@ -173,13 +177,13 @@ def render_readme_results(results: dict, run_dir: str) -> str:
             "do not edit by hand -->",
             "",
             f"- command: `{info['command']}`",
-            f"- date: {info['date']}; machine: {info['machine']}",
+            f"- date: {last_date}{rebuilt}; machine: {info['machine']}",
             f"- model: `{info['model_identity']}`; prompt style `{cfg['style']}`; D train {d['n_train']} / cal "
             f"{d['n_cal']} / val {d['n_val']} scenarios, D′ {d['n_ood']}; seeds {cfg['methods']['seeds']}",
             f"- compute: {total_s / 60:.0f} min summed over {info['n_subruns']} sub-runs, "
-            f"{cfg.get('runtime', {}).get('parallel', 1)} at a time; {info['elapsed_s'] / 60:.0f} min wall clock "
-            f"for the last invocation ({info['n_reused']} of {info['n_subruns']} sub-runs reused); all four tables, plots and per-family "
-            f"numbers in `{run_dir}/REPORT.md`",
+            f"{cfg.get('runtime', {}).get('parallel', 1)} at a time; {wall_s / 60:.0f} min wall clock over the "
+            f"{ran} invocation(s) that ran sub-runs; all four tables, plots and per-family numbers in "
+            f"`{run_dir}/REPORT.md`",
             "",
             render_table("table1", results["tables"]["table1"], cfg["eval"]["coverage"], d["n_val"]),
             "The paper's Table 1 (published numbers, not computed here):",
@@ -187,9 +191,20 @@ def render_readme_results(results: dict, run_dir: str) -> str:
             PAPER_TABLE1,
             "",
             f"_{PAPER_NOTE}_",
+            "",
+            render_comparison(results),
             README_END,
         ]
     )
+
+
+def wall_clock(info: dict) -> tuple[float, int, str]:
+    """(wall-clock seconds, count, date of the last) over the invocations that ran sub-runs; without a
+    history (older results), this invocation's."""
+    ran = [v for v in info.get("invocations", []) if v.get("n_ran")]
+    if not ran:
+        return float(info["elapsed_s"]), 1, str(info["date"])
+    return float(sum(v["elapsed_s"] for v in ran)), len(ran), str(ran[-1]["date"])
 
 
 def replace_readme_block(readme: str, block: str) -> str:

@@ -1,0 +1,214 @@
+"""Where a run agrees with the paper and where it does not, as sentences built from results.json.
+
+Each check compares one of the paper's findings (§4.2–4.4: fine-tuning shrinks the sets; CoFine's sets and
+help rate are below UA's in Tables 1–4; UI collapses; coverage stays near 1−α) with the run's own numbers,
+and files the sentence under "agrees" or "does not". Nothing here is typed in: every number comes from
+``results`` (the run) or :mod:`cofine.experiments.paper_reference` (the paper, quoted).
+"""
+
+from __future__ import annotations
+
+import math
+
+from cofine.actions import ACTIONS
+from cofine.experiments.paper_reference import PAPER_REL, PAPER_TABLE1_VALUES
+
+
+def _pct(x: float | None) -> str:
+    return "n/a" if x is None else f"{x:+.2f} %".replace("-", "−")
+
+
+def _rate(x: float) -> str:
+    return f"{100 * x:.1f} %"
+
+
+def _rows(table: dict | None) -> dict[str, dict]:
+    return {r["group"]: r for r in (table or {}).get("rows", [])}
+
+
+def _mean(row: dict, metric: str) -> float:
+    return float(row["stats"][metric]["mean"])
+
+
+def _seed_range(row: dict, metric: str = "set_size") -> str:
+    st = row["stats"][metric]
+    return f"{st['min']:.3f}–{st['max']:.3f}" if row.get("n_seeds", 1) > 1 else f"{st['mean']:.3f} (one seed)"
+
+
+def _span(values: list[float]) -> str:
+    lo, hi = _rate(min(values)), _rate(max(values))
+    return lo if lo == hi else f"{lo}–{hi}"
+
+
+def _rel_checks(
+    pairs: list[tuple[str, dict, float | None]], what: str, many_seeds: bool = True
+) -> tuple[list[str], list[str]]:
+    """(label, row, paper rel %) -> an agree and a disagree sentence on Ours' set size against UA;
+    ``many_seeds``: the run has several seeds, so a one-seed row is said to be one."""
+    smaller = [(lab, r, p) for lab, r, p in pairs if (r.get("rel") or {}).get("set_size", 0.0) < 0]
+    larger = [(lab, r, p) for lab, r, p in pairs if (lab, r, p) not in smaller]
+
+    def listing(items):
+        return "; ".join(
+            (f"{lab} " if lab else "")
+            + _pct(r["rel"]["set_size"])
+            + (" (one seed)" if many_seeds and r.get("n_seeds", 1) == 1 else "")
+            + (" (full sets, k > D)" if r.get("full_sets") else "")
+            + (f", paper {_pct(p)}" if p is not None else "")
+            for lab, r, p in items
+        )
+
+    agree = [f"CoFine's sets are smaller than UA's {what}: {listing(smaller)}"] if smaller else []
+    differ = [f"CoFine's sets are not smaller than UA's {what}: {listing(larger)}"] if larger else []
+    return agree, differ
+
+
+def _set_size_checks(results: dict, main: str, many: bool) -> tuple[list[str], list[str]]:
+    t = results["tables"]
+    agree: list[str] = []
+    differ: list[str] = []
+    t1 = _rows(t["table1"])
+    cov = t["table1"]["coverage_target"]
+    if "pretrained" in t1 and "ua" in t1 and main in t1:
+        pre, ua, ours = (_mean(t1[g], "set_size") for g in ("pretrained", "ua", main))
+        p = PAPER_TABLE1_VALUES
+        s = (
+            f"set size of the pre-trained model {pre:.3f}, fine-tuned UA {ua:.3f}, CoFine {ours:.3f} (paper "
+            f"{p['pretrained']['set_size']:.3f} → {p['ua']['set_size']:.3f} / {p['ours']['set_size']:.3f})"
+        )
+        (agree if max(ua, ours) < pre else differ).append(
+            ("fine-tuning shrinks the prediction sets: " if max(ua, ours) < pre else "fine-tuning does not "
+             "shrink the prediction sets of every method: ") + s
+        )
+    if "ua" in t1 and main in t1:
+        a, d = _rel_checks([("", t1[main], PAPER_REL["table1"]["set_size"])], f"at 1−α = {cov:g} (Table 1)", many)
+        seeds = f" — per seed {_seed_range(t1[main])} against UA's {_seed_range(t1['ua'])}" if many else ""
+        agree += [x + seeds for x in a]
+        differ += [x + seeds for x in d]
+    blocks = [(b["coverage_target"], _rows(b).get(main)) for b in t["table2"]["levels"]]
+    pairs = [(f"{lvl:g}", r, PAPER_REL["table2"].get(round(lvl, 4), {}).get("set_size")) for lvl, r in blocks if r]
+    a, d = _rel_checks(pairs, "at the test-time levels 1−α of Table 2", many)
+    agree, differ = agree + a, differ + d
+    t3 = [r for r in t["table3"]["rows"] if r["group"].startswith("cofine-l")]
+    pairs = [(r["label"], r, PAPER_REL["table3"].get(_lam(r["group"]), {}).get("set_size")) for r in t3]
+    a, d = _rel_checks(pairs, "for the λ of Table 3", many)
+    agree, differ = agree + a, differ + d
+    t4 = _rows(t.get("table4"))
+    if main in t4:
+        a, d = _rel_checks([("D′", t4[main], PAPER_REL["table4"]["set_size"])], "on the OOD scenarios (Table 4)", many)
+        agree, differ = agree + a, differ + d
+    return agree, differ
+
+
+def _lam(group: str) -> float:
+    return round(float(group.split("-l", 1)[1]), 4)
+
+
+def _ui_check(t1: dict[str, dict], main: str) -> tuple[list[str], list[str]]:
+    if "ui" not in t1 or "ua" not in t1 or main not in t1:
+        return [], []
+    ui = t1["ui"]
+    worst = _mean(ui, "set_size") > max(_mean(t1["ua"], "set_size"), _mean(t1[main], "set_size"))
+    s = (
+        f"UI (ConfTr) set size {_mean(ui, 'set_size'):.3f} (per seed {_seed_range(ui)}) against UA "
+        f"{_mean(t1['ua'], 'set_size'):.3f} and CoFine {_mean(t1[main], 'set_size'):.3f}; the paper reports UI "
+        "collapsing to full sets (size 6)"
+    )
+    return ([f"UI is the worst fine-tuned method: {s}"], []) if worst else ([], [f"UI is not the worst: {s}"])
+
+
+def _help_checks(t1: dict[str, dict], main: str) -> tuple[list[str], list[str]]:
+    if "ua" not in t1 or main not in t1:
+        return [], []
+    ua, ours = t1["ua"], t1[main]
+    p = PAPER_TABLE1_VALUES
+    helps = [_mean(r, "help_rate") for g, r in t1.items() if g != "pretrained"]
+    vers = [_mean(r, "verification_rate") for g, r in t1.items() if g != "pretrained"]
+    paper = (
+        f"paper {_rate(p['ua']['help_rate'])} / {_rate(p['ours']['help_rate'])} help and "
+        f"{_rate(p['ua']['verification_rate'])} / {_rate(p['ours']['verification_rate'])} verification for "
+        f"UA / CoFine, {_pct(PAPER_REL['table1']['help_rate'])} help"
+    )
+    if min(helps) >= 0.95:
+        return [], [
+            f"the robot still asks for help almost everywhere: help rate {_span(helps)} and verification rate "
+            f"{_span(vers)} for every fine-tuned method ({paper}), "
+            "so the paper's headline help-rate gain cannot show at this scale"
+        ]
+    rel = (ours.get("rel") or {}).get("help_rate")
+    s = f"CoFine's help rate {_rate(_mean(ours, 'help_rate'))} against UA's {_rate(_mean(ua, 'help_rate'))}, {_pct(rel)} ({paper})"
+    return ([f"CoFine asks for help less often: {s}"], []) if rel is not None and rel < 0 else ([], [f"CoFine does not ask less: {s}"])
+
+
+def _coverage_checks(t1: dict[str, dict], main: str, target: float, n_val: int) -> tuple[list[str], list[str]]:
+    se = math.sqrt(target * (1 - target) / max(1, n_val))
+    low, ok = [], []
+    for g, lab in (("ua", "UA"), (main, "CoFine")):
+        if g in t1:
+            c = _mean(t1[g], "coverage")
+            (low if c < target else ok).append(f"{_rate(c)} ({lab}{', ' + f'{(target - c) / se:.1f} s.e. below' if c < target else ''})")
+    agree = [f"coverage holds the {_rate(target)} target: {', '.join(ok)}"] if ok else []
+    differ = (
+        [f"coverage came out below the {_rate(target)} target: {', '.join(low)}; one binomial s.e. is "
+         f"{100 * se:.1f} points at n = {n_val} validation scenarios, and the seeds share one calibration and "
+         "validation draw (paper: 98.7 % for both)"]
+        if low else []
+    )
+    return agree, differ
+
+
+def prior_diagnosis(results: dict, main: str) -> str:
+    """A sentence when fine-tuned models rank one action first at ≥ 90 % of the validation steps."""
+    models, groups = results.get("models", {}), results.get("groups", {})
+    parts, total, expert_share, action = [], 0, 0.0, None
+    for g, lab in (("ua", "UA"), (main, "CoFine")):
+        counts = [models[n]["argmax_counts"]["val"] for n in groups.get(g, {}).get("models", [])
+                  if "argmax_counts" in models.get(n, {})]
+        if not counts:
+            continue
+        total = sum(counts[0])
+        tops = [max(c) for c in counts]
+        action = max(range(len(counts[0])), key=lambda a: sum(c[a] for c in counts))
+        expert = models[groups[g]["models"][0]]["expert_counts"]["val"]
+        expert_share = expert[action] / max(1, sum(expert))
+        parts.append((lab, tops))
+    if not parts or all(max(t) < 0.9 * total for _, t in parts):
+        return ""
+    per = "; ".join(f"{lab}'s at {' / '.join(str(x) for x in tops)}" for lab, tops in parts)
+    return (
+        f"In the scores, the fine-tuned models mostly rank one action first ({per} of the {total} validation "
+        f"steps; mostly “{ACTIONS[action]}”, the expert's action at {_rate(expert_share)} of them): they learned "
+        "mainly the action prior rather than the scenes, so differences between methods are differences between "
+        "models of the prior."
+    )
+
+
+def compare_with_paper(results: dict) -> tuple[list[str], list[str], str]:
+    """(agrees, does not, diagnosis) sentences for a run's results, against the paper's Tables 1–4."""
+    cfg = results["config"]
+    main = f"cofine-l{cfg['methods']['main_lambda']:g}"
+    t1 = _rows(results["tables"]["table1"])
+    target = results["tables"]["table1"]["coverage_target"]
+    agree, differ = _set_size_checks(results, main, len(cfg["methods"]["seeds"]) > 1)
+    for a, d in (
+        _ui_check(t1, main),
+        _help_checks(t1, main),
+        _coverage_checks(t1, main, target, cfg["data"]["n_val"]),
+    ):
+        agree, differ = agree + a, differ + d
+    return agree, differ, prior_diagnosis(results, main)
+
+
+def render_comparison(results: dict) -> str:
+    """Markdown: the two lists (agrees / does not) and the diagnosis, for the README block and REPORT.md."""
+    agree, differ, why = compare_with_paper(results)
+    lines = ["Where the effect agrees with the paper (computed from this run's results.json):", ""]
+    lines += [f"- {s}." for s in agree] or ["- nothing of the checks in `cofine.experiments.verdict`."]
+    lines += ["", "Where it does not:", ""]
+    lines += [f"- {s}." for s in differ] or ["- nothing of the checks in `cofine.experiments.verdict`."]
+    if why:
+        lines += ["", why]
+    return "\n".join(lines) + "\n"
+
+
+__all__ = ["compare_with_paper", "prior_diagnosis", "render_comparison"]
