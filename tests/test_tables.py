@@ -79,8 +79,8 @@ def test_tables_from_a_hand_made_results_dict():
     # Table 3: UA then λ in the paper's descending order; one-seed rows carry no spread
     t3 = render_table("table3", tables["table3"], 0.95)
     rows3 = [ln.split(" | ")[0] for ln in t3.splitlines() if ln.startswith("| ") and "Method" not in ln]
-    assert rows3 == ["| UA", "| λ=0.3", "| λ=0.1"]
-    assert "| λ=0.3 | **1.120** (-1.58%)" in t3
+    assert rows3 == ["| UA", "| λ=0.3 (1 seed)", "| λ=0.1"]  # fewer seeds than the table's most: said
+    assert "| λ=0.3 (1 seed) | **1.120** (-1.58%)" in t3
     # Table 2: the 1−α label only on the first row of each block
     t2 = render_table("table2", tables["table2"], 0.95)
     body = [ln for ln in t2.splitlines() if ln.startswith("| ") and "Method" not in ln]

@@ -76,23 +76,32 @@ FULL_SETS_NOTE = (
 )
 
 
-def _label(row: dict) -> str:
-    return row["label"] + (f" {FULL_SETS_MARK}" if row.get("full_sets") else "")
+def _label(row: dict, n_max: int = 1) -> str:
+    """The row's label, with its seed count when fewer than the table's most, and † for full sets."""
+    n = row.get("n_seeds", 1)
+    seeds = f" ({n} seed{'s' if n > 1 else ''})" if n < n_max else ""
+    return row["label"] + seeds + (f" {FULL_SETS_MARK}" if row.get("full_sets") else "")
+
+
+def _n_max(rows: Sequence[dict]) -> int:
+    return max((r.get("n_seeds", 1) for r in rows), default=1)
 
 
 def method_table(rows: Sequence[dict], columns: Sequence[tuple[str, str, str, int]] = COLUMNS) -> str:
     """Method | Set Size ↓ | Help Rate ↓ | Coverage | Verification Rate ↑ (Tables 1, 3, 4)."""
-    body = [[_label(r), *row_cells(r, columns)] for r in rows]
+    n_max = _n_max([r for r in rows if r["group"] != "pretrained"])  # one pre-trained model: no seeds
+    body = [[_label(r, n_max if r["group"] != "pretrained" else 1), *row_cells(r, columns)] for r in rows]
     return _md(["Method", *(c[1] for c in columns)], body)
 
 
 def level_table(blocks: Sequence[dict], columns: Sequence[tuple[str, str, str, int]] = COLUMNS) -> str:
     """1−α | Method | ... with one block of rows per coverage level (Table 2)."""
     body = []
+    n_max = _n_max([r for b in blocks for r in b["rows"]])
     for b in blocks:
         for i, r in enumerate(b["rows"]):
             lvl = f"{100 * b['coverage_target']:g}%" if i == 0 else ""
-            body.append([lvl, _label(r), *row_cells(r, columns)])
+            body.append([lvl, _label(r, n_max), *row_cells(r, columns)])
     return _md(["1−α", "Method", *(c[1] for c in columns)], body, left=2)
 
 
