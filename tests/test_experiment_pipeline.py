@@ -380,6 +380,9 @@ def test_parallel_eta_counts_every_unfinished_subrun_and_the_rest_of_the_running
     runner.atomic_write_json(runner.marker_path(tmp_path, a), {"spec": {}})
     prog.record(a, 40.0)  # train ran at 0.4× its estimate: c's cost is 40 s (all run), score (not run yet)
     assert prog.eta() == pytest.approx((0.4 * 50 + 0.0) / 2)  # gets the overall ratio 0.4
+    # before anything is timed, a-priori (one-at-a-time) costs are divided by the measured gain, not by P
+    slow = runner.Progress([a, b, c], tmp_path / "other", stream=io.StringIO(), parallel=2, gain=1.6)
+    assert slow.eta() == pytest.approx((100 + 50 + 100) / 1.6)
 
 
 def test_invocation_history_keeps_the_wall_clock_of_the_runs_that_ran_subruns(tmp_path, capsys):

@@ -159,6 +159,7 @@ def run_experiment(
             stages,
             parallel=cfg.runtime.parallel,
             worker_init=getattr(stages, "worker_init", None),
+            gain=(getattr(stages, "speed", None) or {}).get("parallel_gain"),
         )
         models, agg, tables = analyse(cfg, out)
         trained = trained_models(cfg)

@@ -78,9 +78,13 @@ def _hms(s: float) -> str:
 class Progress:
     """Sweep-level progress: which sub-run i/N, elapsed, ETA from a-priori costs rescaled by speed."""
 
-    def __init__(self, subruns: list[SubRun], out: Path, stream: Any = None, parallel: int = 1) -> None:
+    def __init__(
+        self, subruns: list[SubRun], out: Path, stream: Any = None, parallel: int = 1, gain: float | None = None
+    ) -> None:
         self.subs = subruns
         self.parallel = max(1, parallel)
+        # speed-up of P sub-runs at a time over one, for a-priori (single-process) estimates not yet rescaled
+        self.gain = min(float(gain), self.parallel) if gain else float(self.parallel)
         self.out = out
         self.t0 = time.monotonic()
         self.est_done: dict[str, float] = {}  # per kind: a-priori seconds of sub-runs run this session
@@ -96,17 +100,20 @@ class Progress:
     def eta(self) -> float:
         """Cost of every sub-run not finished yet (a running one: less the time it has run), a-priori
         costs rescaled per kind by measured/estimated time (kinds not yet run: by the overall ratio once
-        >= 30 s of estimated work ran, else as estimated); divided by the sub-runs run at a time."""
+        >= 30 s of estimated work ran, else as estimated). Measured-pace costs are divided by the sub-runs
+        run at a time (each ran at its own, slower, pace), a-priori ones by the parallel gain."""
         est, real = sum(self.est_done.values()), sum(self.real_done.values())
-        overall = real / est if est >= 30.0 else 1.0  # a few seconds of data say little about training
+        overall = real / est if est >= 30.0 else None  # a few seconds of data say little about training
         now, total = time.monotonic(), 0.0
         for s in self.subs:
             if marker_path(self.out, s).is_file():
                 continue
             e = self.est_done.get(s.kind, 0.0)
-            cost = s.est_s * (self.real_done[s.kind] / e if e > 0 else overall)
-            total += max(0.0, cost - (now - self.running[s.key])) if s.key in self.running else cost
-        return total / self.parallel  # P sub-runs at a time (each measured at its own, slower, pace)
+            ratio = self.real_done[s.kind] / e if e > 0 else overall
+            cost = s.est_s * ratio / self.parallel if ratio is not None else s.est_s / self.gain
+            left = cost - (now - self.running[s.key]) / self.parallel if s.key in self.running else cost
+            total += max(0.0, left)
+        return total
 
     def say(self, msg: str) -> None:
         print(msg, file=self.stream, flush=True)
@@ -150,8 +157,12 @@ def run_plan(
     progress: bool = True,
     parallel: int = 1,
     worker_init: Callable[[], None] | None = None,
+    gain: float | None = None,
 ) -> dict[str, dict]:
     """Run every sub-run not yet done; returns {key: marker + {"ran": bool}} for all of them.
+
+    ``gain``: the measured speed-up of ``parallel`` sub-runs at a time over one (for the ETA until the
+    first sub-runs have been timed; None = ``parallel``).
 
     ``parallel`` = 1: in order, in this process. ``parallel`` = P > 1: up to P sub-runs at a time, each
     in a worker process (``worker_init`` runs first in each, e.g. to set torch threads), a sub-run
@@ -160,7 +171,7 @@ def run_plan(
     disk-full error names the sub-run and the fix; the interrupted one resumes when the same command
     is run again.
     """
-    prog = Progress(subruns, out, stream=None if progress else _Null(), parallel=parallel)
+    prog = Progress(subruns, out, stream=None if progress else _Null(), parallel=parallel, gain=gain)
     markers: dict[str, dict] = {}
     todo: list[tuple[int, SubRun]] = []
     for i, sr in enumerate(subruns, 1):
