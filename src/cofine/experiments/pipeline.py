@@ -159,7 +159,7 @@ def run_experiment(
             stages,
             parallel=cfg.runtime.parallel,
             worker_init=getattr(stages, "worker_init", None),
-            gain=(getattr(stages, "speed", None) or {}).get("parallel_gain"),
+            gain=(speed or {}).get("parallel_gain"),
         )
         models, agg, tables = analyse(cfg, out)
         trained = trained_models(cfg)
@@ -219,9 +219,9 @@ def record_invocation(out: Path, info: dict, parallel: int) -> list[dict]:
 
 
 def _invocation(info: dict, parallel: int | None) -> dict:
-    n_ran = sum(1 for v in info.get("subruns", {}).values() if v.get("ran"))
-    return {"date": info.get("date"), "elapsed_s": info.get("elapsed_s"), "n_ran": n_ran,
-            "n_reused": info.get("n_reused"), "parallel": parallel}
+    n_ran = info["n_subruns"] - info["n_reused"]
+    return {"date": info["date"], "elapsed_s": info["elapsed_s"], "n_ran": n_ran,
+            "n_reused": info["n_reused"], "parallel": parallel}
 
 
 def _run_info(cfg, out, command, model, note, models, markers, stages, elapsed) -> dict:
