@@ -169,6 +169,16 @@ def aggregate(models: dict[str, dict], groups: dict[str, list[str]], spread: str
     return out
 
 
+def full_set_levels(agg: dict) -> list[float]:
+    """The 1−α points of the α-curve grid where k = ⌈(D+1)(1−α)⌉ > D (every set full); D is shared by
+    every model of a run, so the first group that has the flags tells."""
+    for a in agg.values():
+        c = a["curve"]
+        if c.get("full_sets"):
+            return [x for x, f in zip(c["coverage_target"], c["full_sets"], strict=True) if f]
+    return []
+
+
 def _row(agg: dict, group: str, label: str, lk: str, split: str, ua: dict | None) -> dict:
     cell = agg[group]["levels"][lk][split]
     row = {"label": label, "group": group, "n_seeds": cell["set_size"]["n"]}

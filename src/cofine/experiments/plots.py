@@ -13,6 +13,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from cofine.experiments.analysis import full_set_levels  # noqa: E402
 from cofine.io import atomic_open  # noqa: E402
 
 LOG_KEYS = ("loss", "ce", "cp", "ui", "delta", "train_acc", "cal_top1", "cal_set_size")
@@ -110,14 +111,11 @@ def plot_alpha_curves(agg: dict, path: Path, main_level: float) -> Path:
 
 def _mark_full_sets(ax, agg: dict) -> None:
     """Hatch the 1−α range where k = ⌈(D+1)(1−α)⌉ > D: Algorithm 1 has q̂ = +∞ there, every set is full."""
-    for g in agg:
-        c = agg[g]["curve"]
-        full = np.asarray(c.get("full_sets", []), dtype=bool)
-        if full.any():
-            x = 100.0 * np.asarray(c["coverage_target"])
-            ax.axvspan(x[full].min() - 0.25, x.max() + 0.25, color="grey", alpha=0.12, hatch="//", lw=0,
-                       label="k > D: all sets full")
-            return
+    full = full_set_levels(agg)
+    if full:
+        top = max(max(a["curve"]["coverage_target"]) for a in agg.values())
+        ax.axvspan(100 * min(full) - 0.25, 100 * top + 0.25, color="grey", alpha=0.12, hatch="//", lw=0,
+                   label="k > D: all sets full")
 
 
 def plot_training_curves(logs: dict[str, list[dict]], groups: dict[str, str], path: Path) -> Path | None:

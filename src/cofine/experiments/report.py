@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from cofine.experiments.analysis import TABLE_METRICS, level_key
+from cofine.experiments.analysis import TABLE_METRICS, full_set_levels, level_key
 from cofine.experiments.paper_reference import PAPER_NOTE, PAPER_TABLE1
 from cofine.experiments.plots import label_of
 from cofine.experiments.tables import COLUMNS, EXTRA_COLUMNS, _md, fmt_cell, render_table
@@ -25,15 +25,13 @@ FIGURES = (
 
 def _full_sets_note(agg: dict) -> str:
     """' From 1−α = x % on (hatched), k > D: ...' when the α-grid reaches past the calibration set's size."""
-    for a in agg.values():
-        c = a["curve"]
-        full = [x for x, f in zip(c["coverage_target"], c.get("full_sets", []), strict=False) if f]
-        if full:
-            return (
-                f" From 1−α = {100 * min(full):g} % on (hatched), k = ⌈(D+1)(1−α)⌉ exceeds the D calibration "
-                "scenarios, so Algorithm 1 gives q̂ = +∞ and every set is the full action set."
-            )
-    return ""
+    full = full_set_levels(agg)
+    if not full:
+        return ""
+    return (
+        f" From 1−α = {100 * min(full):g} % on (hatched), k = ⌈(D+1)(1−α)⌉ exceeds the D calibration "
+        "scenarios, so Algorithm 1 gives q̂ = +∞ and every set is the full action set."
+    )
 
 
 def _family_table(agg: dict, groups: list[str], lk: str, split: str) -> str:
