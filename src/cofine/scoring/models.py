@@ -320,10 +320,13 @@ def check_model(model: str | None = None) -> str:
     """The identity of ``model`` after the checks ``load_model`` makes before any weights are read (a
     missing local path, a Hugging Face id not in the cache, options that are not single tokens);
     raises a one-line CofineError. Cheap: config and tokenizer only."""
-    name = EMBEDDED if model in (None, "", EMBEDDED) else model
-    src = _source(name)
-    check_option_tokens(src.tokenizer)
-    return src.identity
+    return _checked_source(model)[0].identity
+
+
+def _checked_source(model: str | None, answer_prefix: str = " ") -> tuple[_Source, torch.Tensor]:
+    """``model``'s source (config and tokenizer read, weights not) and its option token ids."""
+    src = _source(EMBEDDED if model in (None, "", EMBEDDED) else model)
+    return src, check_option_tokens(src.tokenizer, answer_prefix)
 
 
 def load_model(
@@ -342,11 +345,9 @@ def load_model(
     (training); ``merge_adapter=False`` keeps a trainable ``PeftModel`` (adapter weights stay fp32).
     Bad input (missing path, fp16 Gemma, multi-token options, foreign adapter) fails before weights load.
     """
-    name = EMBEDDED if model in (None, "", EMBEDDED) else model
     dev = resolve_device(device)
-    src = _source(name)
+    src, option_ids = _checked_source(model, answer_prefix)
     torch_dtype = resolve_dtype(dtype, dev, src.model_type)
-    option_ids = check_option_tokens(src.tokenizer, answer_prefix)
     adapter_path = _check_adapter(adapter, src.identity) if adapter else None
     net = src.build()
     meta: dict = {}
