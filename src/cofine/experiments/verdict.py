@@ -45,8 +45,9 @@ def _rel_checks(
 ) -> tuple[list[str], list[str]]:
     """(label, row, paper rel %) -> an agree and a disagree sentence on Ours' set size against UA;
     ``many_seeds``: the run has several seeds, so a one-seed row is said to be one."""
-    smaller = [(lab, r, p) for lab, r, p in pairs if (r.get("rel") or {}).get("set_size", 0.0) < 0]
-    larger = [(lab, r, p) for lab, r, p in pairs if (lab, r, p) not in smaller]
+    smaller, larger = [], []
+    for item in pairs:
+        (smaller if (item[1].get("rel") or {}).get("set_size", 0.0) < 0 else larger).append(item)
 
     def listing(items):
         return "; ".join(
@@ -146,12 +147,16 @@ def _coverage_checks(t1: dict[str, dict], main: str, target: float, n_val: int) 
     for g, lab in (("ua", "UA"), (main, "CoFine")):
         if g in t1:
             c = _mean(t1[g], "coverage")
-            (low if c < target else ok).append(f"{_rate(c)} ({lab}{', ' + f'{(target - c) / se:.1f} s.e. below' if c < target else ''})")
+            if c < target:
+                low.append(f"{_rate(c)} ({lab}, {(target - c) / se:.1f} s.e. below)")
+            else:
+                ok.append(f"{_rate(c)} ({lab})")
+    p = PAPER_TABLE1_VALUES
     agree = [f"coverage holds the {_rate(target)} target: {', '.join(ok)}"] if ok else []
     differ = (
         [f"coverage came out below the {_rate(target)} target: {', '.join(low)}; one binomial s.e. is "
          f"{100 * se:.1f} points at n = {n_val} validation scenarios, and the seeds share one calibration and "
-         "validation draw (paper: 98.7 % for both)"]
+         f"validation draw (paper: {_span([p['ua']['coverage'], p['ours']['coverage']])} for both)"]
         if low else []
     )
     return agree, differ
