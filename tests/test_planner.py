@@ -8,7 +8,6 @@ import re
 import numpy as np
 import pytest
 
-from cofine.actions import ACTIONS
 from cofine.planner import (
     Episode,
     HelpRequest,
@@ -171,23 +170,54 @@ def test_summary_figures():
     assert d["success"] and d["n_help"] == 1 and d["steps"][0]["prediction_set"] == [0, 2]
 
 
-def test_terminal_helper_reads_a_choice_from_the_set():
-    answers = iter(["7", "1", "2"])
+def test_terminal_helper_reads_a_choice_members_first_and_outside_the_set():
+    answers = iter(["7", "x", "2"])
     out = io.StringIO()
     helper = TerminalHelper(read=lambda prompt: next(answers), out=out)
     req = HelpRequest(
-        t=2, mission="go to the red ball", candidates=(0, 2), probs=np.array([0.5, 0, 0.4, 0, 0, 0.1])
+        t=2,
+        mission="go to the red ball",
+        candidates=(0, 2),
+        probs=np.array([0.4, 0, 0.5, 0, 0, 0.1]),
+        history=(1, 2),
     )
-    assert helper.ask(req) == 2  # "7" and "1" are not in the set: asked again
+    assert helper.ask(req) == 2  # "7" and "x" are not actions: asked again
     text = out.getvalue()
-    assert "go to the red ball" in text and f"0: {ACTIONS[0]}" in text and f"2: {ACTIONS[2]}" in text
+    assert "Step 3: the planner is not sure. Mission: go to the red ball" in text
+    assert "actions so far (2): turn right, go forward" in text
+    lines = [ln for ln in text.splitlines() if "confidence" in ln]
+    # members first (by confidence) and marked, then the other four, unmarked and labelled
+    assert [ln.split(":")[0].strip() for ln in lines] == ["* 2", "* 0", "1", "3", "4", "5"]
+    assert all("(outside the set)" in ln for ln in lines[2:]) and "confidence 0.50" in lines[0]
     assert text.count("please type one of 0/2") == 2
     assert TerminalHelper(read=lambda p: "none", out=io.StringIO()).ask(req) is None
+    out = io.StringIO()
+    assert TerminalHelper(read=lambda p: "5", out=out).ask(req) == 5  # outside the set: allowed, said so
+    assert "5 (toggle) is outside the set" in out.getvalue()
 
     def eof(prompt):
         raise EOFError
 
     assert TerminalHelper(read=eof, out=io.StringIO()).ask(req) is None
+
+
+def test_a_choice_outside_the_set_is_executed_and_abandonment_halts():
+    from cofine.planner import HelpAbandoned
+
+    ambiguous = np.array([0.4, 0.0, 0.4, 0.0, 0.0, 0.2])  # C = {0, 2} at δ = 0.3
+    robot = LineRobot([5, 2])
+    helper = TerminalHelper(read=lambda p: "5", out=io.StringIO())
+    ep = run_episode(robot, table_scorer({"mission 0": [ambiguous, onehot(2)]}, []), 0.3, helper)
+    assert ep.outcome == "success" and robot.executed == [5, 2]
+    assert ep.steps[0].decision == "help" and ep.steps[0].action == 5 and 5 not in ep.steps[0].prediction_set
+
+    class Gone:
+        def ask(self, request):
+            raise HelpAbandoned("the page was closed")
+
+    robot = LineRobot([5, 2])
+    ep = run_episode(robot, table_scorer({"mission 0": [ambiguous]}, []), 0.3, Gone())
+    assert ep.outcome == "abandoned" and ep.steps[0].reason == "abandoned" and robot.executed == []
 
 
 def test_terminal_helper_none_halts_the_robot():

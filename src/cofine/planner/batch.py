@@ -60,6 +60,7 @@ def run_scenarios(
     *,
     helper: Helper | None = None,
     oracle: bool = True,
+    experts: bool | None = None,
     style: str = "paper",
     max_steps: int = 64,
     batch_episodes: int = 8,
@@ -73,12 +74,14 @@ def run_scenarios(
     """Closed-loop episodes on ``scenarios`` (in order), ``batch_episodes`` at a time in lockstep.
 
     With ``oracle`` a BotExpert runs alongside each robot and OracleHelper answers; otherwise ``helper``
-    answers (e.g. TerminalHelper). With ``progress_path`` finished episodes are appended there and a
+    answers (e.g. TerminalHelper); ``experts`` (default: ``oracle``) runs the BotExpert alongside a person
+    too, so each step records the expert's action (it is never shown to the person). With ``progress_path`` finished episodes are appended there and a
     rerun with the same ``run_key`` skips them (``fresh=True`` starts over). Returns all episodes.
     """
     if not oracle and helper is None:
         raise ValueError("give a helper, or oracle=True")
     helper = OracleHelper() if oracle else helper
+    with_expert = oracle if experts is None else experts
     done: list[dict] = []
     path = Path(progress_path) if progress_path else None
     if path is not None:
@@ -95,13 +98,13 @@ def run_scenarios(
     for start in range(0, len(todo), max(1, batch_episodes)):
         chunk = todo[start : start + max(1, batch_episodes)]
         robots = [SimRobot(eid, seed, render=render) for eid, seed in chunk]
-        experts: list[BotExpert | None] = (
-            [BotExpert(r.env) for r in robots] if oracle else [None] * len(robots)
+        alongside: list[BotExpert | None] = (
+            [BotExpert(r.env) for r in robots] if with_expert else [None] * len(robots)
         )
         hook: StepHook | None = None
         if on_step is not None:
             hook = lambda i, rec, chunk=chunk: on_step(chunk[i], rec)  # noqa: E731
-        eps = run_episodes(robots, score_fn, delta, helper, style, max_steps, experts, hook)
+        eps = run_episodes(robots, score_fn, delta, helper, style, max_steps, alongside, hook)
         for r in robots:
             r.close()
         if path is not None:

@@ -2,8 +2,8 @@
 
 Each step t: build ℓ(t) from the mission, the current percepts and the actions taken so far; score it
 (g(· | ℓ(t))); form C(t) = {a : g(a|ℓ(t)) ≥ δ}; if |C(t)| = 1 execute its action, if |C(t)| > 1 ask the
-helper to pick one of the set's actions (or none: halt), if C(t) = ∅ halt. Several episodes run in
-lockstep so their prompts are scored in one batch.
+helper to pick an action (one of the set's; a person may pick any; none: halt), if C(t) = ∅ halt.
+Several episodes run in lockstep so their prompts are scored in one batch.
 """
 
 from __future__ import annotations
@@ -14,15 +14,15 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from cofine.actions import ACTIONS
+from cofine.actions import ACTIONS, NUM_ACTIONS
 from cofine.conformal import prediction_sets
-from cofine.planner.helpers import BotExpert, Helper, HelpRequest
+from cofine.planner.helpers import BotExpert, HelpAbandoned, Helper, HelpRequest
 from cofine.planner.robot import Robot
 
 ScoreFn = Callable[[Sequence[str]], np.ndarray]  # N prompts -> (N, 6) g(· | ℓ)
 StepHook = Callable[[int, "StepRecord"], None]  # (episode index, the step just decided)
 
-HALT_REASONS = ("empty_set", "helper_halted", "mission_failed", "env_step_limit", "step_cap")
+HALT_REASONS = ("empty_set", "helper_halted", "abandoned", "mission_failed", "env_step_limit", "step_cap")
 
 
 @dataclass
@@ -32,7 +32,7 @@ class StepRecord:
     t: int
     probs: list[float]  # g(· | ℓ(t)), 6 values
     prediction_set: list[int]  # C(t)
-    decision: str  # "auto" (singleton), "help" (helper chose), "halt"
+    decision: str  # "auto" (singleton), "help" (helper chose, possibly outside C(t)), "halt"
     action: int | None  # executed action (None when halting)
     expert_action: int | None = None
     reason: str | None = None  # halt reason (HALT_REASONS) when decision == "halt"
@@ -114,10 +114,26 @@ def _decide(run: _Run, probs: np.ndarray, delta: float, helper: Helper, t: int) 
     elif len(cset) == 1:
         rec.action = cset[0]
     else:
-        answer = helper.ask(HelpRequest(t, run.obs.mission, tuple(cset), probs, expert))
-        if answer is None or answer not in cset:
+        scene = getattr(run.robot, "scene", None)
+        request = HelpRequest(
+            t,
+            run.obs.mission,
+            tuple(cset),
+            probs,
+            expert,
+            history=tuple(run.actions),
+            scene=scene() if scene is not None else None,
+            env_id=run.ep.env_id,
+            seed=run.ep.seed,
+        )
+        try:
+            answer = helper.ask(request)
+        except HelpAbandoned:
+            rec.decision, rec.reason = "halt", "abandoned"
+            return rec
+        if answer is None or not 0 <= int(answer) < NUM_ACTIONS:
             rec.decision, rec.reason = "halt", "helper_halted"
-        else:
+        else:  # a person may choose outside C(t); the interventions log records it
             rec.decision, rec.action = "help", int(answer)
     return rec
 

@@ -102,5 +102,11 @@ class SimRobot:
             return np.asarray(get_frame(highlight=False))
         return np.asarray(self.env.render())
 
+    def scene(self):
+        """What a human helper sees now (:class:`cofine.planner.scene.Scene`): text grid, heading, image."""
+        from cofine.planner.scene import scene_of
+
+        return scene_of(self.env)
+
     def close(self) -> None:
         self.env.close()
