@@ -90,9 +90,58 @@ def test_cofine_plan_asks_the_person_at_the_terminal(tmp_path, monkeypatch, caps
     )
     text = capsys.readouterr().out
     assert "the planner is not sure" in text and "please type one of 0/1/2/3/4/5" in text
+    # the scene before each question: grid, robot, legend, actions so far, the set with confidences
+    assert text.count("0 1 2 3 4 5 6 7") == 2 and "= the robot at column 1, row 4, facing south" in text
+    assert "= red ball (" in text and "actions so far (1): turn right" in text
+    assert text.count("* 0: turn left") == 2
     ep = json.loads(out.read_text())["episodes"][0]
     assert [s["decision"] for s in ep["steps"]] == ["help", "halt"] and ep["steps"][0]["action"] == 1
-    assert ep["outcome"] == "helper_halted" and ep["steps"][0]["expert_action"] is None  # no oracle peeking
+    assert ep["outcome"] == "helper_halted"
+    expert = ep["steps"][0]["expert_action"]  # run alongside for the log, never printed to the person
+    assert expert is not None and "expert" not in text.split("interventions of this run")[0].lower()
+    # every answer went to the interventions log beside --out (the default), with the expert's action
+    log = tmp_path / "plan.interventions.jsonl"
+    lines = [json.loads(x) for x in log.read_text().splitlines()]
+    assert [x["kind"] for x in lines] == ["cofine-intervention"] * 2 + ["cofine-episode"]
+    first, second, episode = lines
+    assert first["outcome"] == "chose" and first["choice"] == 1 and first["in_set"] is True
+    assert first["expert_action"] == expert and first["agrees_with_expert"] == (expert == 1)
+    assert first["prediction_set"] == list(range(6)) and len(first["probs"]) == 6 and first["step"] == 0
+    assert first["env_id"] == GOTO and first["seed"] == 55 and first["scenario"] == f"{GOTO}:55"
+    assert first["source"] == "terminal" and first["response_s"] >= 0
+    assert second["outcome"] == "halted" and second["choice"] is None and second["step"] == 1
+    assert (
+        episode["outcome"] == "helper_halted" and episode["n_steps"] == 2 and episode["n_help_requests"] == 2
+    )
+    assert "help rate: 100.0% (2 help requests of 2 decisions)" in text
+    # the summary from the log alone
+    assert main(["interventions", str(log), "--out", str(tmp_path / "sum.json")]) == 0
+    text = capsys.readouterr().out
+    assert "answers: 2 (1 chosen, 1 halted, 0 abandoned)" in text and "outside the set: 0.0%" in text
+    summary = json.loads((tmp_path / "sum.json").read_text())["summary"]
+    assert summary["help_rate"] == 1.0 and summary["expert_agreement"] == float(expert == 1)
+    assert summary["runs"] == [first["run"]]
+
+
+def test_interventions_cli_bad_input(tmp_path, capsys):
+    other = tmp_path / "other.jsonl"
+    other.write_text('{"kind": "cofine-scores"}\n')
+    good = tmp_path / "log.jsonl"
+    good.write_text(
+        '{"kind": "cofine-episode", "run": "r1", "outcome": "success", "success": true, '
+        '"n_steps": 3, "n_help_requests": 1}\n'
+    )
+    cases = [
+        ([str(tmp_path / "none.jsonl")], "does not exist"),
+        ([str(other)], "is not an interventions log line"),
+        ([str(good), "--run", "r2"], "no lines of run 'r2'"),
+    ]
+    for argv, match in cases:
+        assert main(["interventions", *argv]) == 2, argv
+        err = capsys.readouterr().err
+        assert err.startswith("cofine: error:") and match in err, (argv, err)
+    assert main(["interventions", str(good), "--run", "r1"]) == 0
+    assert "help rate: 33.3% (1 help requests of 3 decisions)" in capsys.readouterr().out
 
 
 def test_cofine_plan_refuses_a_calibration_for_another_model(tmp_path, monkeypatch, capsys, tiny, make_calib):
@@ -115,6 +164,11 @@ def test_cofine_plan_bad_input(tmp_path, capsys, make_calib):
         (["--calibration", str(calib), "--style", "poetic"], "unknown prompt style"),
         (["--calibration", str(calib), "--max-steps", "0"], "--max-steps"),
         (["--calibration", str(calib), "--dataset", str(tmp_path / "nope.jsonl")], "does not exist"),
+        (["--calibration", str(calib), "--web", "--oracle"], "drop --oracle"),
+        (["--calibration", str(calib), "--web", "--abandon-after", "0"], "--abandon-after 0"),
+        (["--calibration", str(calib), "--web", "--host", "0.0.0.0"], "--allow-remote"),
+        (["--calibration", str(calib), "--web", "--port", "70000"], "--port 70000"),
+        (["--calibration", str(calib), "--interventions", str(calib)], "not a cofine interventions log"),
     ]
     for extra, match in cases:
         assert main(["plan", *extra]) == 2, extra

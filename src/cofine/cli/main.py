@@ -15,7 +15,7 @@ from cofine import __version__
 from cofine.errors import CofineError
 
 # sub-command modules; each defines register(subparsers) and sets args.func
-_COMMANDS = ["data", "score", "calibrate", "evaluate", "plan", "train", "experiment"]
+_COMMANDS = ["data", "score", "calibrate", "evaluate", "plan", "interventions", "train", "experiment"]
 
 
 def build_parser() -> argparse.ArgumentParser:

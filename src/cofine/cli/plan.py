@@ -50,10 +50,34 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--device", default=None, help="cpu, cuda, cuda:1 ... (default: auto)")
     p.add_argument("--dtype", default=None, help="auto, bf16 or fp32 (default auto)")
     p.add_argument("--verbose", action="store_true", help="print every step even with several scenarios")
+    h = p.add_argument_group("a person helping (docs/helper.md)")
+    h.add_argument(
+        "--interventions",
+        metavar="LOG.jsonl",
+        help="append every answer to this JSON Lines log (default when a person helps: beside --out, "
+        "else ./interventions.jsonl); summarise it with `cofine interventions LOG`",
+    )
+    h.add_argument("--web", action="store_true", help="answer on a local web page instead of the terminal")
+    h.add_argument("--host", default="127.0.0.1", help="--web: address to serve on (default 127.0.0.1)")
+    h.add_argument("--port", type=int, default=8765, help="--web: port (default 8765; 0 = any free port)")
+    h.add_argument(
+        "--allow-remote",
+        action="store_true",
+        help="--web: allow a --host that is not loopback (prints a warning)",
+    )
+    h.add_argument(
+        "--abandon-after",
+        type=float,
+        default=120.0,
+        metavar="S",
+        help="--web: an episode whose page has been gone this many seconds is recorded as abandoned (default 120)",
+    )
     p.set_defaults(func=run)
 
 
 def _scenarios(args: argparse.Namespace) -> list[tuple[str, int]]:
+    """The (env_id, seed) pairs to run; sets ``args.scenario_ids`` (dataset record ids by pair)."""
+    args.scenario_ids = {}
     if args.n is not None and args.n < 1:
         raise CofineError(f"--n {args.n} must be at least 1")
     if args.dataset:
@@ -68,6 +92,7 @@ def _scenarios(args: argparse.Namespace) -> list[tuple[str, int]]:
             scen = [(str(r["env_id"]), int(r["seed"])) for r in recs]
         except (KeyError, TypeError, ValueError):
             raise CofineError(f"dataset {args.dataset} lacks env_id/seed fields; regenerate it") from None
+        args.scenario_ids = {pair: str(r["id"]) for pair, r in zip(scen, recs, strict=True) if "id" in r}
         return scen[: args.n] if args.n else scen
     from cofine.envs import env_id
     from cofine.envs.dataset import check_families
@@ -111,6 +136,17 @@ def _writer(args: argparse.Namespace, many: bool):
     return write
 
 
+def _log_path(args: argparse.Namespace, out: Path | None) -> Path | None:
+    """--interventions, or the default when a person helps: beside --out, else ./interventions.jsonl."""
+    if args.interventions:
+        return Path(args.interventions)
+    if args.oracle:
+        return None
+    return (
+        out.with_name(out.stem + ".interventions.jsonl") if out is not None else Path("interventions.jsonl")
+    )
+
+
 def run(args: argparse.Namespace) -> int:
     from cofine.conformal import read_calibration
     from cofine.prompts import check_style
@@ -124,8 +160,26 @@ def run(args: argparse.Namespace) -> int:
     if out is not None and out.exists() and not args.overwrite:
         raise CofineError(f"{out} already exists; pass --overwrite to replace it or choose another --out")
     scenarios = _scenarios(args)
+    from cofine.webhelp.session import HelpSession
+
+    session = HelpSession(
+        len(scenarios),
+        oracle=args.oracle,
+        web=args.web,
+        log_path=_log_path(args, out),
+        host=args.host,
+        port=args.port,
+        allow_remote=args.allow_remote,
+        abandon_after=args.abandon_after,
+        ids=args.scenario_ids,
+    )
+    with session:  # binds the port and opens the log before the model loads; always closes both
+        return _run(args, cal, rec, style, out, scenarios, session)
+
+
+def _run(args, cal, rec, style: str, out: Path | None, scenarios, session) -> int:
     from cofine.planner.batch import run_scenarios
-    from cofine.planner.helpers import TerminalHelper
+    from cofine.planner.interventions import format_summary, read_log, summarize_log
     from cofine.planner.loop import summarize
     from cofine.scoring import Scorer, load_model
 
@@ -136,9 +190,15 @@ def run(args: argparse.Namespace) -> int:
     verbose = args.verbose or not many
     print(f"planner: {loaded.identity} adapter={loaded.adapter_identity} style={style} ", end="")
     print(f"1-alpha={1 - cal.alpha:g} delta={cal.delta:.6g}; {len(scenarios)} scenario(s), helper: ", end="")
-    print("oracle (expert)" if args.oracle else "you, at the terminal")
+    print(
+        {"oracle": "oracle (expert)", "web": "you, on the web page", "terminal": "you, at the terminal"}[
+            session.source
+        ]
+    )
+    session.start()
 
     def on_step(scen, step) -> None:
+        session.on_step(step.t)
         if verbose:
             print(f"[{scen[0]} seed {scen[1]}] {step.describe()}", flush=True)
 
@@ -146,6 +206,7 @@ def run(args: argparse.Namespace) -> int:
         n = len(ep.steps)
         print(f"seed {ep.seed} {ep.family or ''}: {ep.outcome}, {n} step{'s' * (n != 1)}, {ep.n_help} helped")
         print(f"  mission: {ep.mission}")
+        session.on_episode(ep)
         write(ep)
 
     write = _writer(args, many)
@@ -163,8 +224,9 @@ def run(args: argparse.Namespace) -> int:
         scenarios,
         scorer.score_prompts,
         cal.delta,
-        helper=None if args.oracle else TerminalHelper(),
-        oracle=args.oracle,
+        helper=session.helper,
+        oracle=False,
+        experts=True,  # the expert's action is logged beside a person's answer, never shown to them
         style=style,
         max_steps=args.max_steps,
         batch_episodes=args.batch_episodes if args.oracle else 1,
@@ -176,12 +238,17 @@ def run(args: argparse.Namespace) -> int:
         on_episode=on_episode,
     )
     summary = summarize(episodes)
+    session.finish(summary)
     print(
         f"\nclosed loop over {summary['n_episodes']} episode(s): success {100 * summary['success_rate']:.1f}%, "
         f"help rate {100 * summary['help_rate']:.1f}% of {summary['n_steps']} steps, mean set size "
         f"{summary['set_size']:.3f}, autonomous success {100 * summary['autonomous_success_rate']:.1f}%"
     )
     print(f"outcomes: {summary['outcomes']}")
+    mine = [r for r in read_log(session.log.path) if r.get("run") == session.run_id] if session.log else []
+    if mine:
+        print(f"interventions of this run ({session.log.path}, run {session.run_id}):")
+        print(format_summary(summarize_log(mine)))
     if out is not None:
         result = {
             "kind": "cofine-plan",
@@ -193,6 +260,8 @@ def run(args: argparse.Namespace) -> int:
             },
             "alpha": cal.alpha,
             "delta": cal.delta,
+            "interventions": str(session.log.path) if session.log is not None else None,
+            "interventions_run": session.run_id if session.log is not None else None,
             "summary": summary,
             "episodes": [e.to_dict() for e in episodes],
             "versions": versions(),

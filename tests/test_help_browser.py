@@ -1,0 +1,164 @@
+"""The web helper end to end in a real headless browser: Debian's Chromium driven by Playwright.
+
+`cofine plan --web` (tiny model, δ = 0 so every step asks) serves two episodes on a free loopback port.
+The first page is closed at the first question: that episode is recorded as abandoned and the server
+goes on. A second page answers every question of episode 2 with the expert's action (one of them by
+double click) until the mission is accomplished; the test checks the frame, the set, the summary, the
+log and that a request without the token is refused, and saves screenshots into its tmp_path.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+import socket
+from pathlib import Path
+
+import pytest
+
+from web_run import GOTO, PlanProcess, expert_plan, make_tiny_calibration
+
+CHROMIUM = shutil.which("chromium") or ("/usr/bin/chromium" if Path("/usr/bin/chromium").exists() else None)
+FLAGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
+SEEDS = (34, 41)  # GoTo scenarios whose expert plans are 2 steps long
+
+pytestmark = [
+    pytest.mark.slow,
+    pytest.mark.skipif(
+        CHROMIUM is None,
+        reason="needs Debian's chromium (apt-get install chromium); scripts/test.sh installs it",
+    ),
+]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_web_helper_in_chromium(tmp_path, make_scores):
+    sync_api = pytest.importorskip(
+        "playwright.sync_api", reason="needs the playwright package (the dev extra)"
+    )
+    calib = make_tiny_calibration(tmp_path, make_scores)
+    dataset = tmp_path / "scenarios.jsonl"
+    dataset.write_text(
+        "".join(json.dumps({"id": f"web-{s}", "env_id": GOTO, "seed": s}) + "\n" for s in SEEDS)
+    )
+    out, log = tmp_path / "run" / "plan.json", tmp_path / "run" / "interventions.jsonl"
+    port = free_port()
+    argv = [
+        "plan",
+        "--calibration",
+        str(calib),
+        "--model",
+        "tiny",
+        "--dataset",
+        str(dataset),
+        "--out",
+        str(out),
+    ]
+    argv += ["--web", "--port", str(port), "--abandon-after", "3", "--interventions", str(log)]
+    proc = PlanProcess(argv, cwd=tmp_path)
+    plan = expert_plan(GOTO, SEEDS[1])
+    try:
+        url = proc.url()
+        assert url.startswith(f"http://127.0.0.1:{port}/?token=")
+        with sync_api.sync_playwright() as pw:
+            browser = pw.chromium.launch(executable_path=CHROMIUM, args=FLAGS)
+            context = browser.new_context(viewport={"width": 1180, "height": 760})
+            # episode 1: the page shows the first question, then the browser tab is closed
+            page = context.new_page()
+            page.goto(url)
+            page.wait_for_selector("#question:not([hidden])", timeout=120_000)
+            assert page.inner_text("#progress-text") == "episode 1 of 2"
+            page.close()
+            proc.wait_for(r"seed 34 GoTo: abandoned", timeout=60)
+
+            # a request without the token (or with a wrong one) is refused
+            base = url.split("/?token=")[0]
+            assert context.request.get(f"{base}/api/state").status == 403
+            assert context.request.get(f"{base}/?token=nope").status == 403
+            refused = context.new_page()
+            refused.goto(f"{base}/")
+            assert "403 forbidden" in refused.inner_text("body")
+            refused.close()
+
+            # episode 2, on a new page: the expert's action at every question until the mission is done
+            page = context.new_page()
+            page.goto(url)
+            shots, missions = [], []
+            for t, action in enumerate(plan):
+                page.wait_for_function(
+                    "n => !document.getElementById('question').hidden && "
+                    "document.getElementById('where').textContent.startsWith('step ' + n)",
+                    arg=t + 1,
+                    timeout=120_000,
+                )
+                assert page.inner_text("#progress-text") == "episode 2 of 2"
+                page.wait_for_function("document.getElementById('frame').naturalWidth > 0", timeout=30_000)
+                assert page.eval_on_selector("#frame", "img => [img.naturalWidth, img.naturalHeight]") == [
+                    256,
+                    256,
+                ]
+                members = page.eval_on_selector_all(
+                    "#members button.in-set", "bs => bs.map(b => +b.dataset.action)"
+                )
+                assert sorted(members) == list(range(6))  # δ = 0: C(t) is every action, all highlighted
+                texts = page.eval_on_selector_all("#members button", "bs => bs.map(b => b.textContent)")
+                assert all(re.search(r"\d: .+\d\.\d\d$", x) for x in texts), texts  # "2: go forward0.17"
+                assert page.locator("#members .bar").count() == 6 and page.inner_text("#grid").count("#") > 20
+                missions.append(page.inner_text("#mission"))
+                assert f"actions so far ({t})" in page.inner_text("#history")
+                shots.append(tmp_path / f"helper-web-step{t + 1}.png")
+                page.screenshot(path=str(shots[-1]), full_page=True)
+                button = page.locator(f'#members button[data-action="{action}"]')
+                button.dblclick() if t == 0 else button.click()  # a double click is applied once
+            page.wait_for_selector("#summary:not([hidden])", timeout=60_000)
+            summary = page.inner_text("#summary")
+            assert "Run summary" in summary and "episodes: 2, success 50.0%" in summary
+            assert "abandoned 1" in summary and "success 1" in summary
+            rows = page.eval_on_selector_all(
+                "#episodes tbody tr", "rs => rs.map(r => r.children[2].textContent)"
+            )
+            assert rows == ["abandoned", "success"]
+            page.screenshot(path=str(tmp_path / "helper-web-summary.png"), full_page=True)
+            browser.close()
+        rc, stdout, stderr = proc.finish(timeout=60)
+    finally:
+        proc.kill()
+    assert rc == 0, (stdout, stderr)
+    assert (
+        "closed loop over 2 episode(s): success 50.0%" in stdout
+        and "agreement with the expert: 100.0%" in stdout
+    )
+    assert all(s.stat().st_size > 10_000 for s in shots)
+    lines = [json.loads(x) for x in log.read_text().splitlines()]
+    answers = [x for x in lines if x["kind"] == "cofine-intervention"]
+    episodes = [x for x in lines if x["kind"] == "cofine-episode"]
+    assert [(x["scenario"], x["outcome"]) for x in episodes] == [
+        ("web-34", "abandoned"),
+        ("web-41", "success"),
+    ]
+    assert [(x["scenario"], x["outcome"], x["step"]) for x in answers] == [("web-34", "abandoned", 0)] + [
+        ("web-41", "chose", t) for t in range(len(plan))
+    ]  # one line per question: the double click was not applied twice
+    chosen = answers[1:]
+    assert [x["choice"] for x in chosen] == plan and all(
+        x["agrees_with_expert"] and x["in_set"] for x in chosen
+    )
+    assert all(x["source"] == "web" and x["response_s"] >= 0 and x["seed"] == SEEDS[1] for x in chosen)
+    result = json.loads(out.read_text())
+    assert [e["outcome"] for e in result["episodes"]] == ["abandoned", "success"]
+    assert result["interventions"] == str(log)
+    assert set(missions) == {result["episodes"][1]["mission"]}

@@ -1,0 +1,60 @@
+"""`cofine plan --web` faults from the command line: a port in use, and Ctrl-C mid-episode (a subprocess)."""
+
+from __future__ import annotations
+
+import json
+import signal
+import socket
+import time
+
+import pytest
+
+from cofine.cli.main import main
+from web_run import GOTO, PlanProcess, api, expert_plan, http, make_tiny_calibration, wait_question
+
+
+def test_port_in_use_fails_before_anything_is_written(tmp_path, capsys, make_scores):
+    calib = make_tiny_calibration(tmp_path, make_scores)
+    busy = socket.socket()
+    busy.bind(("127.0.0.1", 0))
+    busy.listen(1)
+    port = busy.getsockname()[1]
+    log = tmp_path / "out" / "interventions.jsonl"
+    capsys.readouterr()
+    try:
+        argv = ["plan", "--calibration", str(calib), "--model", "tiny", "--web", "--port", str(port)]
+        assert main([*argv, "--interventions", str(log)]) == 2
+    finally:
+        busy.close()
+    err = capsys.readouterr().err
+    assert err.startswith(f"cofine: error: port {port} on 127.0.0.1 is in use") and "--port 0" in err
+    assert not log.exists() and not log.parent.exists()
+
+
+@pytest.mark.slow
+def test_ctrl_c_stops_the_server_at_once_with_the_log_flushed(tmp_path, make_scores):
+    calib = make_tiny_calibration(tmp_path, make_scores)
+    log = tmp_path / "run" / "interventions.jsonl"
+    seed = 34
+    plan = expert_plan(GOTO, seed)
+    argv = ["plan", "--calibration", str(calib), "--model", "tiny", "--family", "GoTo", "--seed", str(seed)]
+    proc = PlanProcess([*argv, "--web", "--port", "0", "--interventions", str(log)], cwd=tmp_path)
+    try:
+        url = proc.url()
+        state = wait_question(url)
+        qid = state["question"]["id"]
+        assert http(api(url, "/api/answer"), {"question": qid, "action": plan[0]})[0] == 200
+        wait_question(url, after=qid)  # the second question is open: the person is "thinking"
+        port = int(url.split(":")[2].split("/")[0])
+        t0 = time.monotonic()
+        proc.proc.send_signal(signal.SIGINT)
+        rc, out, err = proc.finish(timeout=20)
+        stopped_in = time.monotonic() - t0
+    finally:
+        proc.kill()
+    assert rc == 130 and "cofine: interrupted" in err, (rc, out, err)
+    assert stopped_in < 10
+    lines = [json.loads(x) for x in log.read_text().splitlines()]  # every answer given is on disk, whole
+    assert len(lines) == 1 and lines[0]["choice"] == plan[0] and lines[0]["agrees_with_expert"] is True
+    with pytest.raises(OSError):  # the server is gone
+        socket.create_connection(("127.0.0.1", port), timeout=2)
