@@ -52,6 +52,16 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     try:
+        return _run(args)
+    finally:
+        from cofine.locks import release_all
+
+        release_all()  # the command is over: its run folders and outputs are free again
+
+
+def _run(args: argparse.Namespace) -> int:
+    """Run the sub-command; a CofineError or OSError is one ``cofine: error:`` line and exit 2."""
+    try:
         rc = args.func(args)
     except CofineError as e:
         print(f"cofine: error: {e}", file=sys.stderr)
@@ -59,6 +69,14 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("cofine: interrupted", file=sys.stderr)
         return 130
+    except OSError as e:  # a disk or permission fault no reader or writer turned into a CofineError
+        where = f" ({e.filename})" if e.filename else ""
+        print(
+            f"cofine: error: {e.strerror or e}{where}; check that path, its permissions and the free disk "
+            "space, then run the command again",
+            file=sys.stderr,
+        )
+        return 2
     return int(rc or 0)
 
 
