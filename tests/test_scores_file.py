@@ -98,7 +98,7 @@ def test_header_and_truncation_errors(tmp_path):
     _write_lines(p, [{"kind": "cofine-scores", "schema": 2}])
     with pytest.raises(CofineError, match="schema"):
         read_scores(p)
-    _write_lines(p, [{"kind": "cofine-scores", "schema": 1, "n_scenarios": 3}, GOOD, GOOD])
+    _write_lines(p, [{"kind": "cofine-scores", "schema": 1, "n_scenarios": 3}, GOOD, {**GOOD, "id": "y"}])
     with pytest.raises(CofineError, match="truncated"):
         read_scores(p)
     p.write_text(json.dumps({"kind": "cofine-scores", "schema": 1}) + "\n" + '{"id": "x", "fam')

@@ -15,6 +15,7 @@ from typing import Any, TypeVar
 import yaml
 
 from cofine.errors import CofineError
+from cofine.io import read_text
 
 T = TypeVar("T")
 
@@ -126,15 +127,38 @@ def _merge(base: dict, top: dict) -> dict:
     return out
 
 
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """PyYAML's safe loader, except that a key repeated in one mapping is an error (PyYAML keeps the last)."""
+
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict:
+        seen: dict[Any, int] = {}
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            try:
+                first = seen.setdefault(key, key_node.start_mark.line + 1)
+            except TypeError:  # an unhashable key: the base class reports it
+                continue
+            if first != key_node.start_mark.line + 1:
+                raise CofineError(
+                    f"key {key!r} appears twice (lines {first} and {key_node.start_mark.line + 1}); "
+                    "keep one of them"
+                )
+        return super().construct_mapping(node, deep=deep)
+
+
 def read_yaml_mapping(path: str | Path, where: str = "configs/") -> dict:
-    """The top-level mapping of YAML file ``path``; a missing, malformed or non-mapping file is a CofineError."""
+    """The one YAML reader: the top-level mapping of ``path``. A missing, binary, non-UTF-8 or malformed
+    file, a repeated key, a ``!!python`` tag or a non-mapping top level is a CofineError naming the file."""
     p = Path(path)
     if not p.is_file():
         raise CofineError(f"config file {p} does not exist; give a YAML file (see {where})")
+    text = read_text(p, "config file", f"give a YAML file (see {where})")
     try:
-        data = yaml.safe_load(p.read_text()) or {}
+        data = yaml.load(text, Loader=_UniqueKeyLoader) or {}
     except yaml.YAMLError as e:
-        raise CofineError(f"config file {p} is not valid YAML: {e}") from None
+        raise CofineError(f"config file {p} is not valid YAML: {' '.join(str(e).split())}") from None
+    except CofineError as e:
+        raise CofineError(f"config file {p}: {e}") from None
     if not isinstance(data, dict):
         raise CofineError(f"config file {p} must hold a mapping at the top level")
     return data

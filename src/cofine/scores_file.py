@@ -56,6 +56,10 @@ def _check_record(rec: Any, where: str) -> dict:
     missing = [k for k in RECORD_KEYS if k not in rec]
     if missing:
         raise CofineError(f"{where} lacks {', '.join(missing)}; the scores file is malformed, {_FIX}")
+    if not isinstance(rec["id"], str) or not rec["id"]:
+        raise CofineError(f"{where}: 'id' must be a non-empty string, got {rec['id']!r}; {_FIX}")
+    if rec["family"] is not None and not isinstance(rec["family"], str):
+        raise CofineError(f"{where}: 'family' must be a string or null, got {rec['family']!r}; {_FIX}")
     actions, probs = rec["actions"], rec["probs"]
     if not isinstance(actions, list) or not all(
         isinstance(a, int) and not isinstance(a, bool) for a in actions
@@ -64,9 +68,15 @@ def _check_record(rec: Any, where: str) -> dict:
     if any(a < 0 or a >= NUM_ACTIONS for a in actions):
         raise CofineError(f"{where}: 'actions' has a value outside 0..{NUM_ACTIONS - 1}; {_FIX}")
     try:
-        arr = np.asarray(probs, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise CofineError(f"{where}: 'probs' is not a numeric (H, {NUM_ACTIONS}) table; {_FIX}") from None
+        arr = np.asarray(probs)  # no dtype: strings or booleans must not be converted silently
+    except (TypeError, ValueError):  # ragged rows
+        arr = np.asarray([], dtype=object)
+    if arr.dtype.kind not in "iuf":
+        raise CofineError(
+            f"{where}: 'probs' must be an (H, {NUM_ACTIONS}) table of numbers (JSON numbers, not strings "
+            f"or booleans); {_FIX}"
+        )
+    arr = arr.astype(np.float64)
     if arr.ndim != 2 or arr.shape[1] != NUM_ACTIONS or arr.shape[0] == 0:
         raise CofineError(
             f"{where}: 'probs' has shape {arr.shape}, expected (H, {NUM_ACTIONS}) with H >= 1; {_FIX}"
@@ -80,8 +90,34 @@ def _check_record(rec: Any, where: str) -> dict:
     return rec
 
 
+# header values that must be a string or null (identity and provenance of the scores)
+_HEADER_STR_KEYS = ("model", "adapter", "prompt_style", "dataset", "dataset_sha256")
+
+
+def _check_header(obj: Any, where: str) -> dict:
+    """Validate the header line: kind, schema and the type of every header value."""
+    if not isinstance(obj, dict) or obj.get("kind") != KIND:
+        raise CofineError(f"{where}: not a cofine scores file (header kind must be '{KIND}'); {_FIX}")
+    if isinstance(obj.get("schema"), bool) or obj.get("schema") != SCHEMA:
+        raise CofineError(f"{where}: scores schema {obj.get('schema')!r} is not {SCHEMA}; {_FIX}")
+    for key in _HEADER_STR_KEYS:
+        value = obj.get(key)
+        if value is not None and not isinstance(value, str):
+            raise CofineError(f"{where}: header '{key}' must be a string or null, got {value!r}; {_FIX}")
+    n = obj.get("n_scenarios")
+    if n is not None and (isinstance(n, bool) or not isinstance(n, int) or n < 0):
+        raise CofineError(
+            f"{where}: header 'n_scenarios' must be a non-negative integer, got {n!r} ({type(n).__name__}); {_FIX}"
+        )
+    return obj
+
+
 def read_scores(path: str | Path) -> tuple[dict, list[dict]]:
-    """Read and validate a scores file; returns (header, records). CofineError names file:line and the fix."""
+    """Read and validate a scores file; returns (header, records). CofineError names file:line and the fix.
+
+    Checks: UTF-8 JSON Lines, the header (kind, schema, value types), every record (:func:`_check_record`),
+    unique scenario ids, and that the header's ``n_scenarios`` equals the number of records.
+    """
     path = Path(path)
     if not path.is_file():
         raise CofineError(
@@ -89,22 +125,27 @@ def read_scores(path: str | Path) -> tuple[dict, list[dict]]:
         )
     header: dict | None = None
     records: list[dict] = []
-    for lineno, obj in iter_jsonl(path, _FIX):
+    seen: dict[str, int] = {}
+    for lineno, obj in iter_jsonl(path, _FIX, what="scores file"):
         where = f"{path}:{lineno}"
         if header is None:
-            if not isinstance(obj, dict) or obj.get("kind") != KIND:
-                raise CofineError(f"{where}: not a cofine scores file (header kind must be '{KIND}'); {_FIX}")
-            if obj.get("schema") != SCHEMA:
-                raise CofineError(f"{where}: scores schema {obj.get('schema')!r} is not {SCHEMA}; {_FIX}")
-            header = obj
+            header = _check_header(obj, where)
             continue
-        records.append(_check_record(obj, where))
+        rec = _check_record(obj, where)
+        first = seen.setdefault(rec["id"], lineno)
+        if first != lineno:
+            raise CofineError(
+                f"{where} repeats scenario {rec['id']!r} of line {first}; each scenario must appear once "
+                f"(D would silently double), {_FIX}"
+            )
+        records.append(rec)
     if header is None:
         raise CofineError(f"scores file {path} is empty; {_FIX}")
     n = header.get("n_scenarios")
     if n is not None and n != len(records):
         raise CofineError(
-            f"{path}: header says {n} scenarios but the file has {len(records)}; it is truncated, {_FIX}"
+            f"{path}: header says {n} scenarios but the file has {len(records)}; it is truncated or was "
+            f"edited, {_FIX}"
         )
     return header, records
 

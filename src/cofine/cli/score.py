@@ -11,12 +11,8 @@ import argparse
 import shutil
 import sys
 import time
-from pathlib import Path
 
-from cofine.errors import CofineError
-from cofine.io import read_jsonl, sha256_file, versions
-
-DATASET_KEYS = ("id", "mission", "steps", "actions")
+from cofine.io import check_output_file, sha256_file, versions
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -57,35 +53,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def read_dataset(path: str | Path) -> list[dict]:
-    """Read a scenario dataset, failing on an empty file or records lacking the contract's keys."""
-    records = read_jsonl(path)
-    if not records:
-        raise CofineError(f"dataset {path} has no scenarios; generate one with `cofine data generate`")
-    for i, rec in enumerate(records, 1):
-        missing = [k for k in DATASET_KEYS if k not in rec]
-        if missing:
-            raise CofineError(
-                f"{path}:{i} lacks {', '.join(missing)}; it is not a cofine scenario dataset, regenerate it"
-            )
-        if len(rec["steps"]) != len(rec["actions"]) or not rec["actions"]:
-            raise CofineError(
-                f"{path}:{i} has {len(rec['steps'])} steps but {len(rec['actions'])} actions; regenerate it"
-            )
-    return records
-
-
 def run(args: argparse.Namespace) -> int:
+    from cofine.envs.dataset_file import read_dataset
+    from cofine.locks import lock_output
     from cofine.prompts import check_style
     from cofine.scores_file import write_scores
     from cofine.scoring import Scorer, Shard, load_model
     from cofine.scoring.shard import barrier, device_for
 
-    out = Path(args.out)
-    if out.exists() and not args.overwrite:
-        raise CofineError(f"{out} already exists; pass --overwrite to replace it or choose another --out")
+    out = check_output_file(args.out, "--out", args.overwrite)
     check_style(args.style)
     records = read_dataset(args.dataset)
+    lock_output(out)  # one writer of --out and of its resume cache (rank 0 only under a launcher)
     shard = Shard.from_env()
     loaded = load_model(args.model, args.adapter, args.device or device_for(shard), args.dtype)
     resume_dir = out.parent / f".{out.name}.partial"

@@ -71,6 +71,11 @@ def conformal_rank(n: int, alpha: float) -> int:
     return int(r) if abs(x - r) <= _CEIL_TOL * max(1.0, x) else math.ceil(x)
 
 
+def min_calibration_size(alpha: float) -> int:
+    """The smallest D with k = ⌈(D+1)(1−α)⌉ ≤ D, i.e. D ≥ (1−α)/α; below it every set is full."""
+    return math.ceil((1 - alpha) / alpha - _CEIL_TOL)
+
+
 def conformal_quantile(scores: np.ndarray, alpha: float) -> tuple[float, int]:
     """Algorithm 1 line 3: q̂ = the k-th smallest score, k = ⌈(D+1)(1−α)⌉ (exact order statistic).
 
@@ -114,8 +119,12 @@ class Calibration:
                 n=int(d["n"]),
                 full_sets=bool(d.get("full_sets", int(d["k"]) > int(d["n"]))),
             )
-        except (KeyError, TypeError, ValueError) as e:
-            raise CofineError(f"calibration record lacks or mangles {e}; re-run cofine calibrate") from None
+        except KeyError as e:
+            raise CofineError(f"calibration record lacks key {e}; re-run cofine calibrate") from None
+        except (TypeError, ValueError) as e:
+            raise CofineError(
+                f"calibration record has a value that is not a number ({e}); re-run cofine calibrate"
+            ) from None
 
 
 def calibrate(
@@ -143,7 +152,7 @@ def calibrate_scores(conformity: np.ndarray, alpha: float) -> Calibration:
         warnings.warn(
             f"calibration set of D={n} scenarios is too small for 1-alpha={1 - alpha:g} "
             f"(k={k} > D): delta = 0, every prediction set is the full action set; use at least "
-            f"{math.ceil((1 - alpha) / alpha - _CEIL_TOL)} calibration scenarios",
+            f"{min_calibration_size(alpha)} calibration scenarios",
             FullSetsWarning,
             stacklevel=3,
         )

@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 from cofine.conformal.calibration import Calibration, check_alpha
 from cofine.errors import CofineError
-from cofine.io import atomic_write_json, sha256_file, versions
+from cofine.io import atomic_write_json, read_json_object, sha256_file, versions
 
 KIND = "cofine-calibration"
 IDENTITY_KEYS = ("model", "adapter", "prompt_style")
@@ -42,22 +41,56 @@ def write_calibration(path: str | Path, record: dict, overwrite: bool = False) -
     atomic_write_json(path, record, overwrite=overwrite)
 
 
+def _is_num(x: object) -> bool:
+    return isinstance(x, int | float) and not isinstance(x, bool)
+
+
+def _is_int(x: object) -> bool:
+    return isinstance(x, int) and not isinstance(x, bool)
+
+
+def check_calibration_record(rec: dict, where: str, fix: str) -> None:
+    """Every field of a calibration record with its type and range; CofineError names the key."""
+    checks = (
+        ("alpha", _is_num, "a number in (0, 1)"),
+        ("delta", _is_num, "a number in [0, 1]"),
+        ("qhat", _is_num, "a number"),
+        ("k", _is_int, "an integer"),
+        ("n", _is_int, "an integer (the number D of calibration scenarios)"),
+    )
+    for key, ok, says in checks:
+        if key not in rec:
+            raise CofineError(f"{where} lacks '{key}'; {fix}")
+        if not ok(rec[key]):
+            raise CofineError(f"{where}: '{key}' must be {says}, got {rec[key]!r}; {fix}")
+    if "full_sets" in rec and not isinstance(rec["full_sets"], bool):
+        raise CofineError(f"{where}: 'full_sets' must be true or false, got {rec['full_sets']!r}; {fix}")
+    for key in IDENTITY_KEYS:
+        if rec.get(key) is not None and not isinstance(rec[key], str):
+            raise CofineError(f"{where}: '{key}' must be a string or null, got {rec[key]!r}; {fix}")
+    if not 0.0 < rec["alpha"] < 1.0:
+        raise CofineError(f"{where}: alpha {rec['alpha']} is outside (0, 1); {fix}")
+    if not 0.0 <= rec["delta"] <= 1.0:
+        raise CofineError(f"{where}: delta {rec['delta']} is outside [0, 1]; {fix}")
+    if rec["n"] < 1 or rec["k"] < 1:
+        raise CofineError(f"{where}: k {rec['k']} and n {rec['n']} must be at least 1; {fix}")
+
+
 def read_calibration(path: str | Path) -> tuple[Calibration, dict]:
-    """Load and validate a CALIB.json; returns (Calibration, full record)."""
+    """The one reader of CALIB.json / a run's calibration.json; returns (Calibration, full record).
+
+    Checks: UTF-8 JSON object, kind, and every field's type and range (:func:`check_calibration_record`).
+    """
     path = Path(path)
     fix = f"create it with `cofine calibrate CAL_SCORES --alpha 0.05 --out {path}`"
     if not path.is_file():
         raise CofineError(f"calibration file {path} does not exist; {fix}")
-    try:
-        rec = json.loads(path.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError):
-        raise CofineError(f"calibration file {path} is not valid JSON; {fix}") from None
-    if not isinstance(rec, dict) or rec.get("kind") != KIND:
+    rec = read_json_object(path, "calibration file", fix)
+    if rec.get("kind") != KIND:
         raise CofineError(f"{path} is not a cofine calibration file (kind must be '{KIND}'); {fix}")
+    check_calibration_record(rec, f"calibration file {path}", fix)
     cal = Calibration.from_dict(rec)
     check_alpha(cal.alpha)
-    if not (0.0 <= cal.delta <= 1.0):
-        raise CofineError(f"{path}: delta {cal.delta} is outside [0, 1]; {fix}")
     return cal, rec
 
 

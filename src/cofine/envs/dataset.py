@@ -10,6 +10,7 @@ same records in the same order for any number of workers. Schema: docs/contracts
 from __future__ import annotations
 
 import multiprocessing as mp
+import signal
 import sys
 from collections import Counter
 from collections.abc import Sequence
@@ -17,12 +18,12 @@ from collections.abc import Sequence
 from tqdm import tqdm
 
 from cofine.actions import ACTIONS
+from cofine.envs.dataset_file import SCHEMA, check_record, read_dataset  # noqa: F401  (the one reader)
 from cofine.envs.expert import PlanRejected, solve
 from cofine.envs.levels import FAMILIES
 from cofine.envs.objects import DISTRIBUTIONS, check_distribution
 from cofine.errors import CofineError
 
-SCHEMA = 1
 SPLITS: tuple[str, ...] = ("train", "cal", "val")
 # Paper sizes (§4.1: 4,000 / 400 / 400 from D; §4.4: 80 validation scenarios from D′).
 DEFAULT_SIZES: dict[str, dict[str, int]] = {
@@ -129,8 +130,7 @@ def generate_dataset(
             results = map(_solve, jobs)
             _consume(results, records, rejections, bar)
         else:
-            with _context().Pool(workers) as pool:
-                _consume(pool.imap(_solve, jobs, chunksize=4), records, rejections, bar)
+            _run_pool(jobs, workers, records, rejections, bar)
     finally:
         bar.close()
     stats = {
@@ -140,6 +140,26 @@ def generate_dataset(
         "families": dict(Counter(r["family"] for r in records)),
     }
     return records, stats
+
+
+def _ignore_sigint() -> None:
+    """Pool initializer: Ctrl-C goes to the whole process group; only the parent handles it."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _run_pool(jobs: list, workers: int, records: list[dict], rejections: Counter, bar: tqdm) -> None:
+    """Solve ``jobs`` on ``workers`` processes. The workers ignore SIGINT, so one Ctrl-C raises
+    KeyboardInterrupt in the parent only, which terminates the pool at once (no worker tracebacks, no
+    worker dying while it holds the pool's queue lock, which is what made ``terminate`` hang)."""
+    pool = _context().Pool(workers, initializer=_ignore_sigint)
+    try:
+        _consume(pool.imap(_solve, jobs, chunksize=4), records, rejections, bar)
+        pool.close()
+    except BaseException:
+        pool.terminate()
+        raise
+    finally:
+        pool.join()
 
 
 def _context():
@@ -158,44 +178,3 @@ def _consume(results, records: list[dict], rejections: Counter, bar: tqdm) -> No
             )
         records.append(record)
         bar.update(1)
-
-
-_REQUIRED = ("id", "distribution", "family", "mission", "env_id", "seed", "horizon", "actions", "steps")
-
-
-def check_record(rec: dict, where: str) -> dict:
-    """Validate one dataset record (schema 1); raise a one-line CofineError naming ``where``."""
-    fix = "regenerate it with `cofine data generate`"
-    if rec.get("schema") != SCHEMA:
-        raise CofineError(f"{where} has schema {rec.get('schema')!r}, expected {SCHEMA}; {fix}")
-    missing = [k for k in _REQUIRED if k not in rec]
-    if missing:
-        raise CofineError(
-            f"{where} lacks field(s) {', '.join(missing)}; the file is not a cofine dataset, {fix}"
-        )
-    actions, steps = rec["actions"], rec["steps"]
-    if not isinstance(actions, list) or not isinstance(steps, list) or not actions:
-        raise CofineError(f"{where} has no actions/steps lists; {fix}")
-    if rec["horizon"] != len(actions) or len(steps) != len(actions):
-        raise CofineError(
-            f"{where}: horizon {rec['horizon']} != {len(actions)} actions / {len(steps)} steps; {fix}"
-        )
-    if any(isinstance(a, bool) or not isinstance(a, int) or not 0 <= a < len(ACTIONS) for a in actions):
-        raise CofineError(f"{where} has an action outside 0..{len(ACTIONS) - 1}; {fix}")
-    if rec["family"] not in FAMILIES or rec["distribution"] not in DISTRIBUTIONS:
-        raise CofineError(
-            f"{where} has unknown family/distribution {rec['family']!r}/{rec['distribution']!r}; {fix}"
-        )
-    return rec
-
-
-def read_dataset(path) -> list[dict]:
-    """Read and validate a dataset JSONL file; malformed or truncated files give a CofineError."""
-    from cofine.io import read_jsonl
-
-    records = read_jsonl(path)
-    if not records:
-        raise CofineError(f"{path} contains no scenarios; generate a dataset with `cofine data generate`")
-    for i, rec in enumerate(records):
-        check_record(rec, f"{path} record {i + 1}")
-    return records

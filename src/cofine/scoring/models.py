@@ -204,7 +204,12 @@ def _check_adapter(adapter: str, base_identity: str) -> Path:
         raise CofineError(
             f"adapter {adapter} has no adapter_config.json; pass a folder saved by `cofine train`"
         )
-    meta = _adapter_meta(path)
+    from cofine.io import read_json_object
+    from cofine.scoring.adapter_file import check_adapter_weights, read_adapter_meta
+
+    read_json_object(path / "adapter_config.json", "adapter config", "pass a folder saved by `cofine train`")
+    check_adapter_weights(path)  # before peft: a folder without weights makes peft try the hub
+    meta = read_adapter_meta(path, ADAPTER_META)
     trained_for = meta.get("base_model")
     if trained_for and trained_for != base_identity:
         raise CofineError(
@@ -230,6 +235,8 @@ def _apply_adapter(model: torch.nn.Module, path: Path, base_identity: str, merge
     """Apply a checked LoRA adapter to the fp32 base model; merge it into the weights unless ``merge=False``."""
     from peft import PeftModel
 
+    from cofine.scoring.adapter_file import read_adapter_meta
+
     try:
         peft_model = PeftModel.from_pretrained(model, str(path), is_trainable=not merge)
     except (RuntimeError, ValueError, KeyError) as e:
@@ -237,7 +244,7 @@ def _apply_adapter(model: torch.nn.Module, path: Path, base_identity: str, merge
         raise CofineError(
             f"adapter {path} does not fit model {base_identity} ({first}); pass the matching --model"
         ) from None
-    return (peft_model.merge_and_unload() if merge else peft_model), _adapter_meta(path)
+    return (peft_model.merge_and_unload() if merge else peft_model), read_adapter_meta(path, ADAPTER_META)
 
 
 def _model_arg(identity: str) -> str:

@@ -1,0 +1,119 @@
+"""The one reader of scenario dataset files (docs/contracts.md, "Scenario datasets").
+
+:func:`read_dataset` is what every command that takes a dataset uses (``data stats``, ``score``,
+``train --train/--cal``, ``plan --dataset``). It checks, with file:line and the fix in the message:
+UTF-8 JSON Lines of objects (via :func:`cofine.io.iter_jsonl`), every field of schema 1 with its
+type, actions in 0..5, ``horizon == len(actions) == len(steps)``, well-formed percepts, unique
+scenario ids, and that ``FILE.meta.json`` (when present) vouches for exactly these bytes.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from cofine.actions import NUM_ACTIONS
+from cofine.envs.levels import FAMILIES
+from cofine.envs.objects import DISTRIBUTIONS
+from cofine.errors import CofineError
+from cofine.io import iter_jsonl, read_json_object, sha256_file
+
+SCHEMA = 1
+META_KIND = "cofine-dataset-meta"
+FIX = "regenerate it with `cofine data generate`"
+REQUIRED = ("id", "distribution", "family", "mission", "env_id", "seed", "horizon", "actions", "steps")
+
+
+def meta_path(path: str | Path) -> Path:
+    """``FILE.meta.json``, the provenance marker written (last) beside a generated dataset."""
+    p = Path(path)
+    return p.with_name(p.name + ".meta.json")
+
+
+def _is_int(x: Any) -> bool:
+    return isinstance(x, int) and not isinstance(x, bool)
+
+
+def _check_step(step: Any, where: str, t: int) -> None:
+    if not isinstance(step, dict):
+        raise CofineError(f"{where}: step {t} is not an object with 'percepts' and 'carrying'; {FIX}")
+    percepts = step.get("percepts")
+    if not isinstance(percepts, list):
+        raise CofineError(f"{where}: step {t} lacks a 'percepts' list; {FIX}")
+    for p in percepts:
+        if not (isinstance(p, list) and len(p) == 3 and isinstance(p[0], str) and _is_int(p[1]) and _is_int(p[2])):
+            raise CofineError(
+                f"{where}: step {t} has percept {p!r}, expected [name, forward, right] "
+                f"(a string and two integers); {FIX}"
+            )
+    carrying = step.get("carrying")
+    if carrying is not None and not isinstance(carrying, str):
+        raise CofineError(f"{where}: step {t} has 'carrying' {carrying!r}, expected a name or null; {FIX}")
+
+
+def check_record(rec: Any, where: str) -> dict:
+    """Validate one dataset record (schema 1); a one-line CofineError names ``where`` and the fix."""
+    if not isinstance(rec, dict):
+        raise CofineError(f"{where} is not a JSON object; the file is not a cofine dataset, {FIX}")
+    if not _is_int(rec.get("schema")) or rec["schema"] != SCHEMA:
+        raise CofineError(f"{where} has schema {rec.get('schema')!r}, expected {SCHEMA}; {FIX}")
+    missing = [k for k in REQUIRED if k not in rec]
+    if missing:
+        raise CofineError(f"{where} lacks field(s) {', '.join(missing)}; the file is not a cofine dataset, {FIX}")
+    for key in ("id", "mission", "env_id"):
+        if not isinstance(rec[key], str) or not rec[key].strip():
+            raise CofineError(f"{where}: '{key}' must be a non-empty string, got {rec[key]!r}; {FIX}")
+    if rec["family"] not in FAMILIES or rec["distribution"] not in DISTRIBUTIONS:
+        raise CofineError(
+            f"{where} has unknown family/distribution {rec['family']!r}/{rec['distribution']!r}; {FIX}"
+        )
+    if not _is_int(rec["seed"]) or rec["seed"] < 0:
+        raise CofineError(f"{where}: 'seed' must be a non-negative integer, got {rec['seed']!r}; {FIX}")
+    actions, steps, horizon = rec["actions"], rec["steps"], rec["horizon"]
+    if not isinstance(actions, list) or not isinstance(steps, list) or not actions:
+        raise CofineError(f"{where} has no actions/steps lists; {FIX}")
+    if any(not _is_int(a) or not 0 <= a < NUM_ACTIONS for a in actions):
+        bad = next(a for a in actions if not _is_int(a) or not 0 <= a < NUM_ACTIONS)
+        raise CofineError(f"{where} has action {bad!r} outside 0..{NUM_ACTIONS - 1} (the six options); {FIX}")
+    if not _is_int(horizon) or horizon != len(actions) or len(steps) != len(actions):
+        raise CofineError(f"{where}: horizon {horizon!r} != {len(actions)} actions / {len(steps)} steps; {FIX}")
+    for t, step in enumerate(steps):
+        _check_step(step, where, t)
+    return rec
+
+
+def check_meta(path: Path) -> None:
+    """If ``FILE.meta.json`` exists, it must be a dataset meta whose sha256 is that of ``FILE``."""
+    meta = meta_path(path)
+    if not meta.exists():
+        return
+    fix = f"regenerate both with `cofine data generate ... --out {path} --overwrite`"
+    rec = read_json_object(meta, "dataset metadata", fix)
+    if rec.get("kind") != META_KIND or not isinstance(rec.get("sha256"), str):
+        raise CofineError(f"{meta} is not the metadata of a cofine dataset (kind {META_KIND!r}, sha256); {fix}")
+    if rec["sha256"] != sha256_file(path):
+        raise CofineError(
+            f"{path} does not match its metadata {meta} (sha256 differs: the pair was not written by one "
+            f"`cofine data generate`, or the file was edited); {fix}, or delete {meta.name} if the edit is yours"
+        )
+
+
+def read_dataset(path: str | Path) -> list[dict]:
+    """Read and validate a dataset JSONL file: the records, or a CofineError naming file:line and the fix."""
+    path = Path(path)
+    records: list[dict] = []
+    seen: dict[str, int] = {}
+    for lineno, rec in iter_jsonl(path, FIX, what="dataset"):
+        where = f"{path}:{lineno}"
+        check_record(rec, where)
+        first = seen.setdefault(rec["id"], lineno)
+        if first != lineno:
+            raise CofineError(
+                f"{where} repeats scenario id {rec['id']!r} of line {first}; each scenario must appear once "
+                f"(D would silently double), {FIX}"
+            )
+        records.append(rec)
+    if not records:
+        raise CofineError(f"dataset {path} has no scenarios; generate one with `cofine data generate`")
+    check_meta(path)
+    return records

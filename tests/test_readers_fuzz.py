@@ -1,0 +1,258 @@
+"""Fuzz every file reader (issue 11): random bytes, gzip/latin-1, truncation at every line, type-swapped
+fields and duplicated records must each be a CofineError (CLI: exit 2, one line), never a traceback or
+a silent acceptance, and no reader leaves a file behind."""
+
+from __future__ import annotations
+
+import copy
+import gzip
+import json
+import random
+from pathlib import Path
+
+import pytest
+
+from cofine.cli.main import main
+from cofine.config import read_yaml_mapping
+from cofine.conformal import read_calibration
+from cofine.envs.dataset_file import read_dataset
+from cofine.errors import CofineError
+from cofine.scores_file import read_scores
+from cofine.scoring.adapter_file import read_adapter_meta
+
+PERCEPTS = [["wall", -1, 0], ["red ball", 2, 1]]
+DATASET_REC = {
+    "schema": 1, "id": "babyai-val-00000", "distribution": "babyai", "split": "val", "family": "GoTo",
+    "mission": "go to the red ball", "env_id": "cofine/BabyAI-GoTo-v0", "seed": 7, "horizon": 2,
+    "actions": [2, 2], "action_names": ["go forward", "go forward"],
+    "steps": [{"percepts": PERCEPTS, "carrying": None}, {"percepts": PERCEPTS, "carrying": "red ball"}],
+}  # fmt: skip
+SCORES_HEAD = {"kind": "cofine-scores", "schema": 1, "model": "tiny:0", "adapter": None,
+               "prompt_style": "paper", "dataset": "d.jsonl", "dataset_sha256": None, "n_scenarios": 2}  # fmt: skip
+SCORES_REC = {"id": "s0", "family": "GoTo", "actions": [1, 2], "probs": [[0.5, 0.5, 0, 0, 0, 0], [0, 0, 1, 0, 0, 0]]}
+CALIB = {"kind": "cofine-calibration", "schema": 1, "alpha": 0.1, "delta": 0.2, "qhat": 0.8, "k": 10, "n": 10,
+         "full_sets": False, "model": "tiny:0", "adapter": None, "prompt_style": "paper"}  # fmt: skip
+YAML = "model:\n  name: tiny\noptim:\n  lr: 1.0e-3\n  epochs: 2\n"
+ADAPTER_META = {"base_model": "tiny:0", "delta": 0.5, "alpha": 0.05, "method": "cofine"}
+
+
+def dataset_text(n: int = 3) -> str:
+    recs = [dict(copy.deepcopy(DATASET_REC), id=f"babyai-val-{i:05d}") for i in range(n)]
+    return "".join(json.dumps(r) + "\n" for r in recs)
+
+
+def scores_text(n: int = 2) -> str:
+    head = dict(SCORES_HEAD, n_scenarios=n)
+    return "".join(json.dumps(x) + "\n" for x in [head, *(dict(SCORES_REC, id=f"s{i}") for i in range(n))])
+
+
+# reader, name of the file it reads, valid content
+READERS = {
+    "dataset": (read_dataset, "d.jsonl", dataset_text()),
+    "scores": (read_scores, "s.jsonl", scores_text()),
+    "calibration": (read_calibration, "c.json", json.dumps(CALIB)),
+    "yaml": (read_yaml_mapping, "c.yaml", YAML),
+    "adapter_meta": (lambda p: read_adapter_meta(p.parent, p.name), "cofine_adapter.json", json.dumps(ADAPTER_META)),
+}
+
+
+def expect_error(reader, path: Path, match: str | None = None) -> str:
+    """``reader(path)`` raises CofineError naming the file, and the folder gains no file."""
+    before = sorted(p.name for p in path.parent.iterdir())
+    with pytest.raises(CofineError, match=match) as e:
+        reader(path)
+    assert sorted(p.name for p in path.parent.iterdir()) == before
+    assert path.name in str(e.value), str(e.value)
+    return str(e.value)
+
+
+@pytest.mark.parametrize("kind", READERS)
+def test_valid_file_reads(kind, tmp_path):
+    reader, name, text = READERS[kind]
+    (tmp_path / name).write_text(text)
+    assert reader(tmp_path / name)
+
+
+@pytest.mark.parametrize("kind", READERS)
+def test_random_bytes_gzip_and_latin1(kind, tmp_path):
+    reader, name, text = READERS[kind]
+    p = tmp_path / name
+    rng = random.Random(11)
+    for _ in range(20):
+        p.write_bytes(bytes(rng.randrange(256) for _byte in range(rng.randrange(1, 400))))
+        expect_error(reader, p)
+    p.write_bytes(gzip.compress(text.encode()))
+    assert "gzip" in expect_error(reader, p)
+    p.write_bytes(text.replace("go to", "gö to").replace("tiny", "tïny").encode("latin-1"))
+    assert "UTF-8" in expect_error(reader, p)
+
+
+@pytest.mark.parametrize("kind", ["dataset", "scores", "calibration", "adapter_meta"])
+def test_truncation_at_every_line(kind, tmp_path):
+    reader, name, text = READERS[kind]
+    if kind in ("calibration", "adapter_meta"):
+        text = json.dumps(json.loads(text), indent=1)  # several lines
+    p = tmp_path / name
+    lines = text.splitlines(keepends=True)
+    for k in range(len(lines)):
+        head = "".join(lines[:k])
+        p.write_text(head + lines[k].rstrip("\n")[:-1])  # cut inside line k (at least its last character)
+        expect_error(reader, p)
+
+
+def test_truncation_at_a_line_boundary_is_caught_by_the_count_or_the_meta(tmp_path):
+    p = tmp_path / "s.jsonl"
+    p.write_text("".join(scores_text(3).splitlines(keepends=True)[:3]))
+    expect_error(read_scores, p, "header says 3 scenarios but the file has 2")
+    d = tmp_path / "d.jsonl"
+    d.write_text(dataset_text(3))
+    (tmp_path / "d.jsonl.meta.json").write_text(json.dumps({"kind": "cofine-dataset-meta", "sha256": "0" * 64}))
+    expect_error(read_dataset, d, "does not match its metadata")
+
+
+SWAPS = ("7", 7, 1.5, True, None, [], {}, [1, "x"], "")
+
+
+def _swapped(base: dict, allowed: dict[str, tuple]) -> list[tuple[str, object]]:
+    """(key, value) for each key and each swap value of another type that is not allowed for it."""
+    out = []
+    for key, value in base.items():
+        for v in SWAPS:
+            if type(v) is type(value):
+                continue
+            if key in allowed and any(v == a and type(v) is type(a) for a in allowed[key]):
+                continue
+            out.append((key, v))
+    return out
+
+
+DATASET_OK = {"split": SWAPS, "action_names": SWAPS}  # not read by any stage
+SCORES_OK = {"family": (None, "7", "")}
+HEADER_OK = {k: (None, "7", "") for k in ("model", "adapter", "prompt_style", "dataset", "dataset_sha256")}
+HEADER_OK["n_scenarios"] = (None,)
+HEADER_OK["kind"] = HEADER_OK["schema"] = ()
+CALIB_OK = {"kind": (), "schema": SWAPS, "qhat": (7, 1.5), "k": (7,), "n": (7,)}
+CALIB_OK.update({k: (None, "7", "") for k in ("model", "adapter", "prompt_style")})
+
+
+@pytest.mark.parametrize("key,value", _swapped(DATASET_REC, DATASET_OK))
+def test_dataset_type_swapped_field(key, value, tmp_path):
+    rec = dict(copy.deepcopy(DATASET_REC), **{key: value})
+    p = tmp_path / "d.jsonl"
+    p.write_text(json.dumps(rec) + "\n")
+    expect_error(read_dataset, p)
+
+
+@pytest.mark.parametrize(
+    "step",
+    [7, "x", None, {"carrying": None}, {"percepts": "wall"}, {"percepts": [["wall", -1]]},
+     {"percepts": [["wall", "-1", 0]]}, {"percepts": [[3, -1, 0]]}, {"percepts": [["wall", 1.5, 0]]},
+     {"percepts": PERCEPTS, "carrying": 3}],
+)  # fmt: skip
+def test_dataset_malformed_step(step, tmp_path):
+    rec = copy.deepcopy(DATASET_REC)
+    rec["steps"][1] = step
+    p = tmp_path / "d.jsonl"
+    p.write_text(json.dumps(rec) + "\n")
+    assert "step 1" in expect_error(read_dataset, p)
+
+
+@pytest.mark.parametrize("key,value", _swapped(SCORES_REC, SCORES_OK))
+def test_scores_type_swapped_record_field(key, value, tmp_path):
+    p = tmp_path / "s.jsonl"
+    p.write_text(json.dumps(dict(SCORES_HEAD, n_scenarios=1)) + "\n" + json.dumps({**SCORES_REC, key: value}) + "\n")
+    assert f"{p}:2" in expect_error(read_scores, p)
+
+
+@pytest.mark.parametrize("key,value", _swapped(SCORES_HEAD, HEADER_OK))
+def test_scores_type_swapped_header_field(key, value, tmp_path):
+    p = tmp_path / "s.jsonl"
+    p.write_text(json.dumps({**SCORES_HEAD, "n_scenarios": 1, key: value}) + "\n" + json.dumps(SCORES_REC) + "\n")
+    assert f"{p}:1" in expect_error(read_scores, p)
+
+
+def test_probabilities_as_strings_are_refused(tmp_path):
+    p = tmp_path / "s.jsonl"
+    rec = {**SCORES_REC, "probs": [[str(x) for x in row] for row in SCORES_REC["probs"]]}
+    p.write_text(json.dumps(dict(SCORES_HEAD, n_scenarios=1)) + "\n" + json.dumps(rec) + "\n")
+    expect_error(read_scores, p, "not strings")
+
+
+def test_header_count_as_a_string_says_so(tmp_path):
+    p = tmp_path / "s.jsonl"
+    p.write_text(scores_text(2).replace('"n_scenarios": 2', '"n_scenarios": "2"'))
+    msg = expect_error(read_scores, p, "must be a non-negative integer")
+    assert "'2' (str)" in msg and "says 2 but" not in msg
+
+
+@pytest.mark.parametrize("key,value", _swapped(CALIB, CALIB_OK))
+def test_calibration_type_swapped_field(key, value, tmp_path):
+    p = tmp_path / "c.json"
+    p.write_text(json.dumps({**CALIB, key: value}))
+    expect_error(read_calibration, p)
+
+
+def test_calibration_delta_as_text_names_the_key(tmp_path):
+    p = tmp_path / "c.json"
+    p.write_text(json.dumps({**CALIB, "delta": "abc"}))
+    msg = expect_error(read_calibration, p, "'delta' must be a number")
+    assert "could not convert" not in msg and "mangles" not in msg
+
+
+def test_duplicated_records(tmp_path):
+    d = tmp_path / "d.jsonl"
+    lines = dataset_text(2).splitlines(keepends=True)
+    d.write_text("".join([*lines, lines[0]]))
+    expect_error(read_dataset, d, "d.jsonl:3 repeats scenario id 'babyai-val-00000' of line 1")
+    s = tmp_path / "s.jsonl"
+    lines = scores_text(2).splitlines(keepends=True)
+    s.write_text("".join([lines[0].replace('"n_scenarios": 2', '"n_scenarios": 3'), *lines[1:], lines[1]]))
+    expect_error(read_scores, s, "s.jsonl:4 repeats scenario 's0' of line 2")
+
+
+def test_dataset_horizon_must_match_and_mission_must_be_text(tmp_path):
+    p = tmp_path / "d.jsonl"
+    for change, match in (({"horizon": 3}, "horizon 3 != 2 actions"), ({"mission": None}, "'mission'"),
+                          ({"mission": " "}, "'mission'"), ({"id": ""}, "'id'"),
+                          ({"mission": 42}, "'mission'"), ({"actions": [2, 6]}, "action 6 outside 0..5")):  # fmt: skip
+        p.write_text(json.dumps({**DATASET_REC, **change}) + "\n")
+        expect_error(read_dataset, p, match)
+
+
+@pytest.mark.parametrize(
+    "text,match",
+    [("a: 1\na: 2\n", "'a' appears twice"), ("m:\n  x: 1\n  y: 2\n  x: 3\n", "'x' appears twice"),
+     ("!!python/object:os.system x\n", "not valid YAML"), ("- 1\n- 2\n", "mapping at the top level")],
+)  # fmt: skip
+def test_yaml_duplicate_keys_and_tags(text, match, tmp_path):
+    p = tmp_path / "c.yaml"
+    p.write_text(text)
+    expect_error(read_yaml_mapping, p, match)
+
+
+def _cli(capsys, *argv: str) -> str:
+    assert main(list(argv)) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("cofine: error: "), err
+    return err[0]
+
+
+def test_every_command_refuses_a_binary_input_with_one_line(tmp_path, capsys):
+    """The CLI commands through their one reader: exit 2, one line naming the file, no file written."""
+    binary = tmp_path / "bin.jsonl"
+    binary.write_bytes(gzip.compress(b'{"a": 1}\n'))
+    out = tmp_path / "out"
+    cases = [
+        ("data", "stats", str(binary)),
+        ("score", str(binary), "--out", str(out / "s.jsonl"), "--model", "tiny"),
+        ("calibrate", str(binary), "--out", str(out / "c.json")),
+        ("evaluate", str(binary), "--cal-scores", str(binary)),
+        ("train", str(binary), "--out", str(out / "run")),
+        ("train", "--train", str(binary), "--cal", str(binary), "--out", str(out / "run"), "--model", "tiny"),
+        ("experiment", str(tmp_path / "bin.yaml")),
+    ]
+    (tmp_path / "bin.yaml").write_bytes(binary.read_bytes())
+    for argv in cases:
+        assert "gzip" in _cli(capsys, *argv), argv
+    assert not out.exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bin.jsonl", "bin.yaml"]
