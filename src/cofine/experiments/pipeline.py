@@ -36,6 +36,7 @@ from cofine.experiments.plan import plan_subruns, trained_models
 from cofine.experiments.report import write_report
 from cofine.experiments.runner import DiskFullError, is_disk_full, run_plan
 from cofine.io import atomic_write_json, atomic_write_text, versions
+from cofine.locks import LOCK_NAME, lock_run_dir
 
 STATE = "experiment.json"
 
@@ -51,6 +52,7 @@ def prepare_out(cfg: ExperimentConfig, out: Path, model: str | None) -> None:
     want = {"kind": "cofine-experiment", "config": defining_dict(cfg), "resolved_model": model}
     if out.exists() and not out.is_dir():
         raise CofineError(f"--out {out} is a file, not a folder; pass a folder path for the run")
+    lock_run_dir(out, "experiment folder")  # one writer per folder, held until this process exits
     if state_path.is_file():
         try:
             saved = json.loads(state_path.read_text(encoding="utf-8"))
@@ -75,7 +77,7 @@ def prepare_out(cfg: ExperimentConfig, out: Path, model: str | None) -> None:
                 f"output folder {out} was run with model {saved.get('resolved_model')!r}, now {model!r} would be "
                 "used; pass a new --out, or make the same model available again"
             )
-    elif out.exists() and any(out.iterdir()):
+    elif any(p.name != LOCK_NAME for p in out.iterdir()):
         raise CofineError(
             f"output folder {out} is not empty and holds no cofine experiment; pass a new --out"
         )

@@ -21,8 +21,10 @@ import numpy as np
 import torch
 import yaml
 
+from cofine.config import read_yaml_mapping
 from cofine.errors import CofineError
-from cofine.io import atomic_write_json, atomic_write_text, versions
+from cofine.io import atomic_write_json, atomic_write_text, read_json_object, versions, write_error
+from cofine.locks import LOCK_NAME, lock_run_dir
 from cofine.training.config import diff_keys
 
 CKPT_DIR = "checkpoint"
@@ -62,14 +64,17 @@ def seed_everything(seed: int) -> None:
 
 
 def _save(obj: Any, path: Path) -> None:
-    """torch.save through memory, then a plain write: a full disk raises OSError(ENOSPC), not torch's
-    errno-less ``RuntimeError: ... file write failed`` (LoRA checkpoints are a few MB)."""
+    """torch.save through memory, then a plain write: a full disk is a CofineError naming the file, not
+    torch's errno-less ``RuntimeError: ... file write failed`` (LoRA checkpoints are a few MB)."""
     buf = io.BytesIO()
     torch.save(obj, buf)
-    with open(path, "wb") as f:
-        f.write(buf.getbuffer())
-        f.flush()
-        os.fsync(f.fileno())
+    try:
+        with open(path, "wb") as f:
+            f.write(buf.getbuffer())
+            f.flush()
+            os.fsync(f.fileno())
+    except OSError as e:
+        raise write_error(path, e) from e
 
 
 def save_checkpoint(
@@ -81,15 +86,19 @@ def save_checkpoint(
     name = f"epoch-{epoch:04d}"
     tmp = root / f".{name}.tmp-{os.getpid()}"
     shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir()
-    py_state, torch_rng = rng_state()
-    _save(trainable, tmp / "trainable.pt")
-    _save(optimizer, tmp / "optimizer.pt")
-    _save(torch_rng, tmp / "rng.pt")
-    atomic_write_json(tmp / "state.json", {**state, "epoch": epoch, "rng": py_state})
-    final = root / name
-    shutil.rmtree(final, ignore_errors=True)
-    os.replace(tmp, final)
+    try:
+        tmp.mkdir()
+        py_state, torch_rng = rng_state()
+        _save(trainable, tmp / "trainable.pt")
+        _save(optimizer, tmp / "optimizer.pt")
+        _save(torch_rng, tmp / "rng.pt")
+        atomic_write_json(tmp / "state.json", {**state, "epoch": epoch, "rng": py_state})
+        final = root / name
+        shutil.rmtree(final, ignore_errors=True)
+        os.replace(tmp, final)
+    except BaseException:  # a full disk or a Ctrl-C: no half-written folder is left for --resume to find
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
     atomic_write_json(root / LATEST, {"epoch": epoch, "dir": name})
     for old in root.iterdir():
         if old.is_dir() and old.name != name:
@@ -129,16 +138,20 @@ def prepare_run_dir(run_dir: Path, cfg: dict, meta: dict, resume: bool, overwrit
 
     - non-empty without ``resume``/``overwrite`` → CofineError;
     - ``resume`` with a different saved config or data/model (``meta``) → CofineError naming the keys;
-    - ``overwrite`` only removes a directory that holds a cofine run (config.yaml).
+    - ``overwrite`` only removes a directory that holds a cofine run (config.yaml);
+    - another live process writing ``run_dir`` → CofineError naming it (:mod:`cofine.locks`); the lock is
+      taken first and held by this process until it exits, so two runs never mix their files;
+    - a folder that cannot be created or written (read-only mount) → CofineError.
     """
-    has_files = run_dir.is_dir() and any(run_dir.iterdir())
     if run_dir.exists() and not run_dir.is_dir():
         raise CofineError(f"--out {run_dir} is a file, not a directory; choose a directory path")
+    lock_run_dir(run_dir)  # creates run_dir: an unwritable --out fails here, before anything is written
+    has_files = any(p.name != LOCK_NAME for p in run_dir.iterdir())
     saved_cfg = run_dir / "config.yaml"
     if has_files and resume:
         if not saved_cfg.is_file():
             raise CofineError(f"{run_dir} holds files but no cofine run (no config.yaml); choose another --out")
-        saved = yaml.safe_load(saved_cfg.read_text()) or {}
+        saved = read_yaml_mapping(saved_cfg, "the run folder's own config.yaml")
         diff = diff_keys(saved, cfg)
         if diff:
             raise CofineError(
@@ -147,7 +160,7 @@ def prepare_run_dir(run_dir: Path, cfg: dict, meta: dict, resume: bool, overwrit
             )
         meta_path = run_dir / "meta.json"
         if meta_path.is_file():
-            old = json.loads(meta_path.read_text())
+            old = read_json_object(meta_path, "run metadata", "restart the run with --overwrite")
             changed = [k for k in meta if k in old and old[k] != meta[k]]
             if changed:
                 raise CofineError(
@@ -167,6 +180,33 @@ def prepare_run_dir(run_dir: Path, cfg: dict, meta: dict, resume: bool, overwrit
             p = run_dir / name
             shutil.rmtree(p) if p.is_dir() else p.unlink(missing_ok=True)
     return "fresh"
+
+
+def small_cal_warning(n_cal: int, alpha: float, source: str) -> str | None:
+    """The warning for a calibration set too small for 1-alpha (k = ceil((D+1)(1-alpha)) > D), else None.
+
+    With k > D, Algorithm 1 gives delta = 0 at every epoch: every prediction set is full and the CoFine
+    penalty is always on, so the run would train with a meaningless threshold.
+    """
+    from cofine.conformal.calibration import conformal_rank, min_calibration_size
+
+    k = conformal_rank(max(n_cal, 1), alpha)
+    if n_cal >= 1 and k <= n_cal:
+        return None
+    return (
+        f"data.cal {source} holds D={n_cal} scenarios, too few for 1-alpha={1 - alpha:g} (k={k} > D): "
+        f"delta = 0 at every epoch, every prediction set is full and the CoFine penalty never switches off; "
+        f"use at least {min_calibration_size(alpha)} calibration scenarios or a larger conformal.alpha"
+    )
+
+
+def warn_small_cal(n_cal: int, alpha: float, source: str) -> None:
+    """Print :func:`small_cal_warning` (if any) as ``cofine: warning: ...`` on stderr."""
+    msg = small_cal_warning(n_cal, alpha, source)
+    if msg:
+        import sys
+
+        print(f"cofine: warning: {msg}", file=sys.stderr)
 
 
 def write_run_files(run_dir: Path, cfg: dict, meta: dict) -> None:
