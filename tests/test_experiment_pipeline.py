@@ -332,12 +332,13 @@ def test_disk_full_is_recognised_through_wrapping():
 
 @pytest.mark.skipif(not Path("/dev/full").exists(), reason="needs /dev/full (Linux)")
 def test_checkpoint_write_on_full_disk_is_recognised():
-    """torch.save's own errors carry no errno; checkpoints are written so that ENOSPC survives."""
+    """torch.save's own errors carry no errno; checkpoints are written so that ENOSPC survives (as the
+    cause of the CofineError naming the file)."""
     import torch
 
     from cofine.training.checkpoint import _save
 
-    with pytest.raises(OSError) as info:
+    with pytest.raises(CofineError, match="/dev/full: No space left on device") as info:
         _save({"w": torch.zeros(1000)}, Path("/dev/full"))
     assert is_disk_full(info.value)
 

@@ -5,10 +5,10 @@ from __future__ import annotations
 import argparse
 import sys
 import warnings
-from pathlib import Path
 
 from cofine.conformal import FullSetsWarning, calibrate, calibration_record, check_alpha, write_calibration
 from cofine.errors import CofineError
+from cofine.io import check_output_file
 from cofine.scores_file import as_arrays, read_scores
 
 
@@ -32,9 +32,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     alpha = check_alpha(args.alpha)
-    out = Path(args.out)
-    if out.exists() and not args.overwrite:
-        raise CofineError(f"{out} already exists; pass --overwrite to replace it or choose another --out")
+    out = check_output_file(args.out, "--out", args.overwrite)
     header, records = read_scores(args.scores)
     if not records:
         raise CofineError(

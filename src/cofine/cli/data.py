@@ -3,12 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import os
+import json
 import statistics
-import tempfile
 import time
 from collections import defaultdict
-from pathlib import Path
 
 from cofine.errors import CofineError
 
@@ -49,32 +47,12 @@ def _int(value: str | None, flag: str, example: str) -> int | None:
         raise CofineError(f"{flag} must be an integer, got {value!r}; pass e.g. {flag} {example}") from None
 
 
-def check_writable(out: Path, overwrite: bool) -> None:
-    """Fail before any work if ``out`` exists (without overwrite) or cannot be written."""
-    if out.is_dir():
-        raise CofineError(f"--out {out} is a directory; give a file path")
-    if out.exists() and not overwrite:
-        raise CofineError(f"{out} already exists; pass --overwrite to replace it or choose another --out")
-    parent = out.parent if str(out.parent) else Path(".")
-    while not parent.exists():
-        parent = parent.parent
-    writable = parent.is_dir() and os.access(parent, os.W_OK)
-    if writable:  # access() says yes to root everywhere (e.g. /proc): try to create a file there
-        try:
-            with tempfile.TemporaryFile(dir=parent):
-                pass
-        except OSError:
-            writable = False
-    if not writable:
-        raise CofineError(
-            f"cannot write {out}: {parent} is not a writable directory; choose a writable --out"
-        )
-
-
 def run_generate(args: argparse.Namespace) -> int:
     from cofine.envs.dataset import DEFAULT_SIZES, check_families, generate_dataset, seed_base
+    from cofine.envs.dataset_file import META_KIND, meta_path
     from cofine.envs.objects import check_distribution
-    from cofine.io import atomic_write_json, sha256_file, versions, write_jsonl
+    from cofine.io import atomic_files, check_output_file, dump_jsonl, sha256_file, versions
+    from cofine.locks import lock_output
 
     dist = check_distribution(args.distribution)
     if args.split not in DEFAULT_SIZES[dist]:
@@ -87,8 +65,8 @@ def run_generate(args: argparse.Namespace) -> int:
     seed = _int(args.seed, "--seed", "0")
     workers = _int(args.workers, "--workers", "2")
     cap = _int(args.horizon_cap, "--horizon-cap", "64")
-    out = Path(args.out)
-    check_writable(out, args.overwrite)
+    out = check_output_file(args.out, "--out", args.overwrite)
+    lock_output(out)
 
     t0 = time.perf_counter()
     records, stats = generate_dataset(
@@ -101,26 +79,29 @@ def run_generate(args: argparse.Namespace) -> int:
         horizon_cap=cap,
         progress=not args.no_progress,
     )
-    write_jsonl(out, records, overwrite=args.overwrite)
     elapsed = time.perf_counter() - t0
-    meta = {
-        "kind": "cofine-dataset-meta",
-        "schema": 1,
-        "dataset": out.name,
-        "sha256": sha256_file(out),
-        "config": {
-            "distribution": dist,
-            "split": args.split,
-            "n": n,
-            "seed": seed,
-            "families": list(families),
-            "horizon_cap": cap,
-            "seed_base": seed_base(dist, args.split, seed),
-        },
-        "stats": stats,
-        "versions": versions(),
-    }
-    atomic_write_json(out.with_name(out.name + ".meta.json"), meta)
+    with atomic_files(overwrite=args.overwrite) as files:  # the dataset first, its meta (the marker) last
+        with files.open(out) as f:
+            dump_jsonl(f, records)
+        meta = {
+            "kind": META_KIND,
+            "schema": 1,
+            "dataset": out.name,
+            "sha256": sha256_file(files.temp_of(out)),
+            "config": {
+                "distribution": dist,
+                "split": args.split,
+                "n": n,
+                "seed": seed,
+                "families": list(families),
+                "horizon_cap": cap,
+                "seed_base": seed_base(dist, args.split, seed),
+            },
+            "stats": stats,
+            "versions": versions(),
+        }
+        with files.open(meta_path(out)) as f:
+            f.write(json.dumps(meta, indent=2, sort_keys=True) + "\n")
     rej = stats["rejections"]
     fams = ", ".join(f"{f} {c}" for f, c in stats["families"].items())
     print(

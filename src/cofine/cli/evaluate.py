@@ -17,7 +17,7 @@ from cofine.conformal import (
     sweep_alphas,
 )
 from cofine.errors import CofineError
-from cofine.io import atomic_write_json, sha256_file, versions
+from cofine.io import atomic_write_json, check_output_file, sha256_file, versions
 from cofine.scores_file import as_arrays, read_scores
 
 KIND = "cofine-evaluation"
@@ -100,9 +100,7 @@ def _rows_from_cal_scores(args: argparse.Namespace, val: tuple, val_header: dict
 
 
 def run(args: argparse.Namespace) -> int:
-    out = Path(args.out) if args.out else None
-    if out is not None and out.exists() and not args.overwrite:
-        raise CofineError(f"{out} already exists; pass --overwrite to replace it or choose another --out")
+    out = check_output_file(args.out, "--out", args.overwrite) if args.out else None
     val_header, val_records = read_scores(args.scores)
     if not val_records:
         raise CofineError(

@@ -1,0 +1,253 @@
+"""Faults of issue 11: disk full on every writer, multi-file outputs all-or-nothing, --out naming a
+directory, read-only run folders, checkpoint temp folders, Ctrl-C with workers, adapter weights,
+plan's argument bounds and a too-small M_cal. Each is a one-line CofineError (exit 2) with nothing
+half-written."""
+
+from __future__ import annotations
+
+import argparse
+import errno
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from cofine.cli.main import main
+from cofine.errors import CofineError
+from cofine.io import atomic_write_json, write_jsonl
+
+
+def one_line_error(capsys, argv: list[str], *needles: str) -> str:
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("cofine: error: "), err
+    for n in needles:
+        assert n in err[0], err[0]
+    return err[0]
+
+
+def full_disk_after(monkeypatch, n_ok: int) -> None:
+    """Every fsync after the first ``n_ok`` fails with ENOSPC (the point where a full disk shows)."""
+    calls = {"n": 0}
+    real = os.fsync
+
+    def fsync(fd):
+        calls["n"] += 1
+        if calls["n"] > n_ok:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real(fd)
+
+    monkeypatch.setattr(os, "fsync", fsync)
+
+
+def generate(out: Path, *extra: str) -> list[str]:
+    return ["data", "generate", "--distribution", "minicity", "--split", "val", "--n", "3", "--workers", "1",
+            "--no-progress", "--out", str(out), *extra]  # fmt: skip
+
+
+# ---------------------------------------------------------------- disk full, all-or-nothing
+
+
+def test_atomic_open_disk_full_is_a_clear_error_and_keeps_the_old_file(tmp_path, monkeypatch):
+    target = tmp_path / "x.json"
+    atomic_write_json(target, {"v": 1})
+    full_disk_after(monkeypatch, 0)
+    with pytest.raises(CofineError, match=r"cannot write .*x.json: No space left on device; free space"):
+        atomic_write_json(target, {"v": 2})
+    assert json.loads(target.read_text()) == {"v": 1} and sorted(p.name for p in tmp_path.iterdir()) == ["x.json"]
+
+
+@pytest.mark.parametrize("n_ok", [0, 1])  # the dataset's write fails, or only its meta's
+def test_generate_on_a_full_disk_keeps_the_old_pair(tmp_path, capsys, monkeypatch, n_ok):
+    out = tmp_path / "d.jsonl"
+    assert main(generate(out, "--seed", "1")) == 0
+    old = {p.name: p.read_bytes() for p in tmp_path.iterdir()}
+    capsys.readouterr()
+    full_disk_after(monkeypatch, n_ok)
+    one_line_error(capsys, generate(out, "--seed", "2", "--overwrite"), "No space left on device")
+    assert {p.name: p.read_bytes() for p in tmp_path.iterdir()} == old  # the old pair, nothing else
+
+
+def test_generate_on_a_full_disk_leaves_nothing_on_a_new_path(tmp_path, capsys, monkeypatch):
+    full_disk_after(monkeypatch, 1)
+    one_line_error(capsys, generate(tmp_path / "d.jsonl"), "No space left on device")
+    assert list(tmp_path.iterdir()) == []
+    monkeypatch.undo()
+    assert main(generate(tmp_path / "d.jsonl")) == 0  # a rerun does not say "already exists"
+
+
+def test_a_mixed_pair_is_detected_by_the_reader(tmp_path, capsys):
+    a, b = tmp_path / "a.jsonl", tmp_path / "b.jsonl"
+    assert main(generate(a, "--seed", "1")) == 0 and main(generate(b, "--seed", "2")) == 0
+    os.replace(b, a)  # as if killed between the two renames: new data beside the old meta
+    capsys.readouterr()
+    one_line_error(capsys, ["data", "stats", str(a)], "does not match its metadata", "--overwrite")
+
+
+def test_scores_writer_disk_full(tmp_path, monkeypatch):
+    from cofine.scores_file import write_scores
+
+    full_disk_after(monkeypatch, 0)
+    rec = {"id": "a", "family": "GoTo", "actions": [0], "probs": [[1, 0, 0, 0, 0, 0]]}
+    with pytest.raises(CofineError, match="No space left"):
+        write_scores(tmp_path / "s.jsonl", {"model": "m"}, [rec])
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_checkpoint_disk_full_removes_its_temp_folder(tmp_path, monkeypatch):
+    import torch
+
+    from cofine.training.checkpoint import CKPT_DIR, save_checkpoint
+
+    save_checkpoint(tmp_path, 1, {"w": torch.zeros(2)}, {}, {"delta": 0.1, "log": []})
+    before = sorted(p.name for p in (tmp_path / CKPT_DIR).iterdir())
+    full_disk_after(monkeypatch, 1)
+    with pytest.raises(CofineError, match="No space left"):
+        save_checkpoint(tmp_path, 2, {"w": torch.ones(2)}, {}, {"delta": 0.2, "log": []})
+    assert sorted(p.name for p in (tmp_path / CKPT_DIR).iterdir()) == before == ["epoch-0001", "latest.json"]
+
+
+def test_an_uncaught_oserror_is_one_line(monkeypatch, capsys):
+    import cofine.cli.calibrate as cal
+
+    def boom(args):
+        raise OSError(errno.EIO, "Input/output error", "/mnt/x")
+
+    monkeypatch.setattr(cal, "run", boom)
+    one_line_error(capsys, ["calibrate", "x", "--out", "y"], "Input/output error (/mnt/x)")
+
+
+# ---------------------------------------------------------------- outputs that are directories / read-only
+
+
+def test_out_naming_a_directory(tmp_path, capsys, make_scores):
+    scores = make_scores(tmp_path / "s.jsonl", 30)
+    calib = tmp_path / "c.json"
+    assert main(["calibrate", str(scores), "--alpha", "0.1", "--out", str(calib)]) == 0
+    folder = tmp_path / "folder"
+    folder.mkdir()
+    capsys.readouterr()
+    for argv in (
+        ["calibrate", str(scores), "--out", str(folder)],
+        ["calibrate", str(scores), "--out", str(folder), "--overwrite"],
+        ["evaluate", str(scores), "--calibration", str(calib), "--out", str(folder), "--overwrite"],
+        ["score", str(scores), "--out", str(folder), "--model", "tiny"],
+        ["data", "generate", "--distribution", "babyai", "--split", "val", "--out", str(folder)],
+    ):
+        one_line_error(capsys, argv, f"--out {folder} is a directory")
+    assert list(folder.iterdir()) == []
+
+
+def test_plan_out_and_gif_naming_a_directory(tmp_path):
+    from cofine.cli.plan_checks import check_plan_args
+
+    def args(**kw):
+        return argparse.Namespace(**{"seed": 0, "n": None, "gif": None, "out": None, "overwrite": False, **kw})
+
+    with pytest.raises(CofineError, match="--out .* is a directory"):
+        check_plan_args(args(out=str(tmp_path)))
+    with pytest.raises(CofineError, match="--gif .* is a directory; give a file path such as"):
+        check_plan_args(args(gif=str(tmp_path)))
+    assert check_plan_args(args(out=str(tmp_path / "p.json"), gif=str(tmp_path / "e.gif"))) == tmp_path / "p.json"
+
+
+@pytest.mark.parametrize(
+    "seed,n,match",
+    [(-1, None, "--seed -1 is negative"), (0, 0, "--n 0 is outside"), (0, 100_000_000_000, "is outside 1..100000")],
+)
+def test_plan_seed_and_n_bounds(seed, n, match):
+    from cofine.cli.plan_checks import check_plan_scenarios
+
+    with pytest.raises(CofineError, match=match):
+        check_plan_scenarios(seed, n)
+
+
+def test_read_only_train_out(tmp_path, capsys, monkeypatch):
+    """A run folder that cannot be created (read-only mount): one line, before anything is written."""
+    from cofine.envs import generate_dataset
+
+    data = {}
+    for split in ("train", "cal"):
+        data[split] = tmp_path / f"{split}.jsonl"
+        write_jsonl(data[split], generate_dataset("babyai", split, 4, workers=1, progress=False)[0])
+    ro = tmp_path / "ro"
+    real_mkdir = os.mkdir
+
+    def mkdir(path, *a, **k):
+        if str(path).startswith(str(ro)):
+            raise OSError(errno.EROFS, "Read-only file system", str(path))
+        return real_mkdir(path, *a, **k)
+
+    monkeypatch.setattr(os, "mkdir", mkdir)
+    argv = ["train", "--train", str(data["train"]), "--cal", str(data["cal"]), "--model", "tiny", "--dtype",
+            "fp32", "--epochs", "1", "--steps-per-epoch", "1", "--no-progress", "--out", str(ro / "run")]  # fmt: skip
+    one_line_error(capsys, argv, "Read-only file system", "writable --out")
+    assert not ro.exists()
+
+
+# ---------------------------------------------------------------- adapters
+
+
+def test_adapter_without_or_with_truncated_weights(tmp_path, monkeypatch):
+    import peft
+
+    from cofine.scoring import load_model
+
+    def no_peft(*a, **k):
+        raise AssertionError("peft was handed an adapter that had not been checked")
+
+    monkeypatch.setattr(peft.PeftModel, "from_pretrained", no_peft)
+    ad = tmp_path / "ad"
+    ad.mkdir()
+    (ad / "adapter_config.json").write_text(json.dumps({"peft_type": "LORA"}))
+    with pytest.raises(CofineError, match="has no weights file"):
+        load_model("tiny", adapter=str(ad))
+    (ad / "adapter_model.safetensors").write_bytes(b"\x10\x00\x00\x00\x00\x00\x00\x00{}")
+    with pytest.raises(CofineError, match="unreadable or truncated"):
+        load_model("tiny", adapter=str(ad))
+    (ad / "adapter_config.json").write_bytes(b"\xff\xfe")
+    with pytest.raises(CofineError, match="adapter_config.json is not UTF-8"):
+        load_model("tiny", adapter=str(ad))
+
+
+# ---------------------------------------------------------------- M_cal too small for 1 - alpha
+
+
+def test_small_cal_warning():
+    from cofine.training.checkpoint import small_cal_warning
+
+    msg = small_cal_warning(1, 0.05, "cal.jsonl")
+    assert "D=1" in msg and "k=2 > D" in msg and "at least 19" in msg
+    assert small_cal_warning(19, 0.05, "cal.jsonl") is None and small_cal_warning(18, 0.05, "x") is not None
+    assert small_cal_warning(3, 0.25, "cal.jsonl") is None
+
+
+# ---------------------------------------------------------------- Ctrl-C with workers
+
+
+@pytest.mark.slow
+def test_one_ctrl_c_stops_generate_with_workers(tmp_path):
+    """SIGINT to the whole process group (what a terminal's Ctrl-C does): exit 130 within seconds,
+    no traceback from any process, no file."""
+    out = tmp_path / "d.jsonl"
+    cmd = [sys.executable, "-m", "cofine.cli.main", "data", "generate", "--distribution", "babyai",
+           "--split", "train", "--n", "100000", "--workers", "2", "--no-progress", "--out", str(out)]  # fmt: skip
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    for delay in (1.5, 3.0):
+        proc = subprocess.Popen(cmd, env=env, stderr=subprocess.PIPE, text=True, start_new_session=True)
+        time.sleep(delay)
+        os.killpg(proc.pid, signal.SIGINT)
+        t0 = time.monotonic()
+        try:
+            _, err = proc.communicate(timeout=15)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            raise AssertionError("data generate still running 15 s after one Ctrl-C") from None
+        assert time.monotonic() - t0 < 10
+        assert proc.returncode == 130 and "Traceback" not in err and "KeyboardInterrupt" not in err, err
+        assert list(tmp_path.iterdir()) == []
