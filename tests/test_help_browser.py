@@ -1,9 +1,10 @@
 """The web helper end to end in a real headless browser: Debian's Chromium driven by Playwright.
 
-`cofine plan --web` (tiny model, δ = 0 so every step asks) serves two episodes on a free loopback port.
+`cofine plan --web` (tiny model, δ ≈ 0.007: every step asks, C(t) = all but "toggle") serves two episodes
+on a free loopback port.
 The first page is closed at the first question: that episode is recorded as abandoned and the server
 goes on. A second page answers every question of episode 2 with the expert's action (one of them by
-double click) until the mission is accomplished; the test checks the frame, the set, the summary, the
+double click, and once "toggle", outside the set) until the mission is accomplished; the test checks the frame, the set, the summary, the
 log and that a request without the token is refused, and saves screenshots into its tmp_path.
 """
 
@@ -13,6 +14,7 @@ import json
 import re
 import shutil
 import socket
+import time
 from pathlib import Path
 
 import pytest
@@ -30,6 +32,7 @@ FLAGS = [
     "--disable-sync",
 ]
 SEEDS = (34, 41)  # GoTo scenarios whose expert plans are 2 steps long
+TOGGLE = 5  # outside the tiny model's sets with the calibration below
 
 pytestmark = [
     pytest.mark.slow,
@@ -38,6 +41,13 @@ pytestmark = [
         reason="needs Debian's chromium (apt-get install chromium); scripts/test.sh installs it",
     ),
 ]
+
+
+def until(condition, timeout: float = 30.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not condition():
+        assert time.monotonic() < deadline, "timed out"
+        time.sleep(0.1)
 
 
 def free_port() -> int:
@@ -50,7 +60,8 @@ def test_web_helper_in_chromium(tmp_path, make_scores):
     sync_api = pytest.importorskip(
         "playwright.sync_api", reason="needs the playwright package (the dev extra)"
     )
-    calib = make_tiny_calibration(tmp_path, make_scores)
+    expect = sync_api.expect
+    calib = make_tiny_calibration(tmp_path, make_scores, n=40, sharp=-1.0)
     dataset = tmp_path / "scenarios.jsonl"
     dataset.write_text(
         "".join(json.dumps({"id": f"web-{s}", "env_id": GOTO, "seed": s}) + "\n" for s in SEEDS)
@@ -98,29 +109,31 @@ def test_web_helper_in_chromium(tmp_path, make_scores):
             page = context.new_page()
             page.goto(url)
             shots, missions = [], []
-            for t, action in enumerate(plan):
-                page.wait_for_function(
-                    "n => !document.getElementById('question').hidden && "
-                    "document.getElementById('where').textContent.startsWith('step ' + n)",
-                    arg=t + 1,
-                    timeout=120_000,
-                )
+            # the expert's action at each question, and once "toggle", outside C(t): at step 2 the robot
+            # faces an empty cell, so it is a no-op and the expert's plan goes on unchanged after it
+            clicks = [plan[0], TOGGLE, *plan[1:]]
+            for t, action in enumerate(clicks):
+                # Playwright's string predicates need eval, which the page's CSP forbids: use locators
+                expect(page.locator("#where")).to_have_text(re.compile(f"^step {t + 1} "), timeout=120_000)
+                expect(page.locator("#question")).to_be_visible()
                 assert page.inner_text("#progress-text") == "episode 2 of 2"
-                page.wait_for_function("document.getElementById('frame').naturalWidth > 0", timeout=30_000)
-                assert page.eval_on_selector("#frame", "img => [img.naturalWidth, img.naturalHeight]") == [
-                    256,
-                    256,
-                ]
-                members = page.eval_on_selector_all(
-                    "#members button.in-set", "bs => bs.map(b => +b.dataset.action)"
-                )
-                assert sorted(members) == list(range(6))  # δ = 0: C(t) is every action, all highlighted
+                until(lambda: page.eval_on_selector("#frame", "img => img.complete && img.naturalWidth > 0"))
+                size = page.eval_on_selector("#frame", "img => [img.naturalWidth, img.naturalHeight]")
+                assert size == [256, 256]
+                members = page.eval_on_selector_all("#members button", "bs => bs.map(b => +b.dataset.action)")
+                assert sorted(members) == [0, 1, 2, 3, 4] and page.locator("#members .in-set").count() == 5
+                assert not page.locator(f'button[data-action="{TOGGLE}"]').is_visible()  # one click away
                 texts = page.eval_on_selector_all("#members button", "bs => bs.map(b => b.textContent)")
                 assert all(re.search(r"\d: .+\d\.\d\d$", x) for x in texts), texts  # "2: go forward0.17"
-                assert page.locator("#members .bar").count() == 6 and page.inner_text("#grid").count("#") > 20
+                assert page.locator("#members .bar").count() == 5 and page.inner_text("#grid").count("#") > 20
                 missions.append(page.inner_text("#mission"))
                 assert f"actions so far ({t})" in page.inner_text("#history")
                 shots.append(tmp_path / f"helper-web-step{t + 1}.png")
+                if action == TOGGLE:
+                    page.click("#others-box summary")  # "other actions (outside the set)"
+                    page.screenshot(path=str(shots[-1]), full_page=True)
+                    page.locator(f'#others button[data-action="{TOGGLE}"]').click()
+                    continue
                 page.screenshot(path=str(shots[-1]), full_page=True)
                 button = page.locator(f'#members button[data-action="{action}"]')
                 button.dblclick() if t == 0 else button.click()  # a double click is applied once
@@ -138,10 +151,8 @@ def test_web_helper_in_chromium(tmp_path, make_scores):
     finally:
         proc.kill()
     assert rc == 0, (stdout, stderr)
-    assert (
-        "closed loop over 2 episode(s): success 50.0%" in stdout
-        and "agreement with the expert: 100.0%" in stdout
-    )
+    assert "closed loop over 2 episode(s): success 50.0%" in stdout
+    assert "outside the set: 33.3% of choices (1)" in stdout and "agreement with the expert: 66.7%" in stdout
     assert all(s.stat().st_size > 10_000 for s in shots)
     lines = [json.loads(x) for x in log.read_text().splitlines()]
     answers = [x for x in lines if x["kind"] == "cofine-intervention"]
@@ -151,11 +162,14 @@ def test_web_helper_in_chromium(tmp_path, make_scores):
         ("web-41", "success"),
     ]
     assert [(x["scenario"], x["outcome"], x["step"]) for x in answers] == [("web-34", "abandoned", 0)] + [
-        ("web-41", "chose", t) for t in range(len(plan))
+        ("web-41", "chose", t) for t in range(len(clicks))
     ]  # one line per question: the double click was not applied twice
     chosen = answers[1:]
-    assert [x["choice"] for x in chosen] == plan and all(
-        x["agrees_with_expert"] and x["in_set"] for x in chosen
+    assert [x["choice"] for x in chosen] == clicks and [x["expert_action"] for x in chosen] == plan[:1] + plan
+    assert (
+        [x["in_set"] for x in chosen]
+        == [x["agrees_with_expert"] for x in chosen]
+        == [True, False] + [True] * (len(plan) - 1)
     )
     assert all(x["source"] == "web" and x["response_s"] >= 0 and x["seed"] == SEEDS[1] for x in chosen)
     result = json.loads(out.read_text())

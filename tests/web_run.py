@@ -22,11 +22,15 @@ from cofine.envs.expert import expert_actions
 GOTO = "cofine/BabyAI-GoTo-v0"
 
 
-def make_tiny_calibration(tmp_path: Path, make_scores) -> Path:
-    """A CALIB.json for the tiny model from 10 synthetic scenarios: δ = 0, every set is full."""
+def make_tiny_calibration(tmp_path: Path, make_scores, n: int = 10, sharp: float = 3.0) -> Path:
+    """A CALIB.json for the tiny model from ``n`` synthetic scenarios at 1-alpha = 0.95.
+
+    n = 10 (k > D): δ = 0, every set is full. n = 40, sharp = -1: δ ≈ 0.007, so on the GoTo seeds 34 and
+    41 the tiny model's sets are {0, 1, 2, 3, 4}: "toggle" (g ≈ 0.001) is outside.
+    """
     from cofine.cli.main import main
 
-    scores = make_scores(tmp_path / "cal.jsonl", 10, model="tiny:0")
+    scores = make_scores(tmp_path / "cal.jsonl", n, model="tiny:0", sharp=sharp)
     out = tmp_path / "calib.json"
     assert main(["calibrate", str(scores), "--alpha", "0.05", "--out", str(out)]) == 0
     return out

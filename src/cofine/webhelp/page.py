@@ -42,6 +42,7 @@ td, th { padding: 3px 10px; border-bottom: 1px solid #ddd; text-align: left; }
   <span id="status"></span></header>
 <main>
   <section id="scene"><img id="frame" alt="the robot's view of the grid">
+    <div class="meta" id="frame-caption">the scene appears with the first question</div>
     <pre id="grid"></pre><div id="legend" class="meta"></div></section>
   <section id="ask">
     <div id="question" hidden>
@@ -92,6 +93,7 @@ function optionButton(o) {
 function showQuestion(qs) {
   current = qs.id;
   q("frame").src = qs.has_frame ? "/api/frame/" + qs.id + "?token=" + encodeURIComponent(TOKEN) : "";
+  q("frame-caption").textContent = "the scene at step " + qs.step + " (seed " + qs.seed + ")";
   q("grid").textContent = qs.grid || "";
   q("legend").innerHTML = "";
   for (const line of qs.legend) { const d = document.createElement("div"); d.textContent = line; q("legend").appendChild(d); }
@@ -103,6 +105,7 @@ function showQuestion(qs) {
   q("members").innerHTML = ""; q("others").innerHTML = "";
   for (const o of qs.options) (o.in_set ? q("members") : q("others")).appendChild(optionButton(o));
   q("others-box").hidden = !qs.options.some((o) => !o.in_set);
+  q("others-box").open = false;  // each question starts with only C(t) in view
   q("halt").disabled = false;
   q("question").hidden = false; q("waiting").textContent = "";
 }
