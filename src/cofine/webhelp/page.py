@@ -116,8 +116,13 @@ async function send(action) {
   current = null;  // a second click before the next question is a no-op here, and refused by the server
   for (const b of document.querySelectorAll("#question button")) b.disabled = true;
   q("status").textContent = "answer sent";
-  await api("/api/answer", {method: "POST", headers: {"Content-Type": "application/json"},
-    body: JSON.stringify({question: id, action: action})});
+  try {
+    const r = await api("/api/answer", {method: "POST", headers: {"Content-Type": "application/json"},
+      body: JSON.stringify({question: id, action: action})});
+    if (!r.ok) q("status").textContent = "answer not applied: " + ((await r.json()).reason || r.status);
+  } catch (e) {
+    q("status").textContent = "the server is not answering (stopped?)";
+  }
 }
 
 function render(s) {
