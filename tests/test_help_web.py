@@ -195,6 +195,8 @@ def test_socket_faults(capsys):
         busy.close()
     with pytest.raises(CofineError, match="not a loopback address.*--allow-remote"):
         bind_socket("0.0.0.0", 0)
+    with pytest.raises(CofineError, match="--host nosuch.invalid cannot be resolved"):
+        bind_socket("nosuch.invalid", 0, allow_remote=True)
     with pytest.raises(CofineError, match="--port -1"):
         bind_socket("127.0.0.1", -1)
     sock = bind_socket("0.0.0.0", 0, allow_remote=True)

@@ -131,9 +131,13 @@ def test_interventions_cli_bad_input(tmp_path, capsys):
         '{"kind": "cofine-episode", "run": "r1", "outcome": "success", "success": true, '
         '"n_steps": 3, "n_help_requests": 1}\n'
     )
+    (tmp_path / "calib.json").write_text('{\n  "kind": "cofine-calibration"\n}\n')
+    (tmp_path / "empty.jsonl").write_text("")
     cases = [
         ([str(tmp_path / "none.jsonl")], "does not exist"),
+        ([str(tmp_path / "empty.jsonl")], "is empty"),
         ([str(other)], "is not an interventions log line"),
+        ([str(tmp_path / "calib.json")], "calib.json:1 is not valid JSON; give an interventions log"),
         ([str(good), "--run", "r2"], "no lines of run 'r2'"),
     ]
     for argv, match in cases:

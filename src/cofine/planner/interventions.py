@@ -193,7 +193,10 @@ def read_log(path: str | Path) -> list[dict]:
         except (json.JSONDecodeError, UnicodeDecodeError):
             if i == len(lines):  # the last line, without its newline: torn
                 break
-            raise CofineError(f"{path}:{i} is not valid JSON; the interventions log is damaged") from None
+            raise CofineError(
+                f"{path}:{i} is not valid JSON; give an interventions log written by `cofine plan` "
+                "(this one is not, or is damaged)"
+            ) from None
         if not isinstance(rec, dict) or rec.get("kind") not in (KIND_ANSWER, KIND_EPISODE):
             raise CofineError(f"{path}:{i} is not an interventions log line; is {path} a cofine log?")
         out.append(rec)

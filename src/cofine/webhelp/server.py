@@ -55,7 +55,13 @@ def bind_socket(host: str, port: int, allow_remote: bool = False) -> socket.sock
     """A listening socket on (host, port); port 0 takes a free one. Errors are one-line CofineErrors."""
     if not 0 <= port <= 65535:
         raise CofineError(f"--port {port} is not a port number; give 1-65535, or 0 for a free port")
-    if not is_loopback(host):
+    try:
+        family, kind, proto, _, addr = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)[0]
+    except socket.gaierror as e:
+        raise CofineError(
+            f"--host {host} cannot be resolved ({e.strerror}); give an address such as 127.0.0.1"
+        ) from None
+    if not (is_loopback(host) or is_loopback(addr[0])):
         if not allow_remote:
             raise CofineError(
                 f"--host {host} is not a loopback address: anyone who can reach it and sees the URL could "
@@ -66,12 +72,6 @@ def bind_socket(host: str, port: int, allow_remote: bool = False) -> socket.sock
             "protects the page (traffic is not encrypted)",
             file=sys.stderr,
         )
-    try:
-        family, kind, proto, _, addr = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)[0]
-    except socket.gaierror as e:
-        raise CofineError(
-            f"--host {host} cannot be resolved ({e.strerror}); give an address such as 127.0.0.1"
-        ) from None
     sock = socket.socket(family, kind, proto)
     try:
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # TIME_WAIT, not a live listener
