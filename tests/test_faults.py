@@ -251,3 +251,20 @@ def test_one_ctrl_c_stops_generate_with_workers(tmp_path):
         assert time.monotonic() - t0 < 10
         assert proc.returncode == 130 and "Traceback" not in err and "KeyboardInterrupt" not in err, err
         assert list(tmp_path.iterdir()) == []
+
+
+def test_out_naming_an_input_is_refused(tmp_path, capsys, make_scores):
+    scores = make_scores(tmp_path / "s.jsonl", 30)
+    before = scores.read_bytes()
+    one_line_error(capsys, ["calibrate", str(scores), "--out", str(scores), "--overwrite"], "is also an input")
+    calib = tmp_path / "c.json"
+    assert main(["calibrate", str(scores), "--alpha", "0.1", "--out", str(calib)]) == 0
+    capsys.readouterr()
+    one_line_error(
+        capsys, ["evaluate", str(scores), "--calibration", str(calib), "--out", str(calib), "--overwrite"], "is also an input"
+    )
+    assert scores.read_bytes() == before and json.loads(calib.read_text())["kind"] == "cofine-calibration"
+
+
+def test_score_max_tokens_must_be_positive(tmp_path, capsys):
+    one_line_error(capsys, ["score", "x.jsonl", "--max-tokens", "-1", "--out", str(tmp_path / "s.jsonl")], "--max-tokens -1")

@@ -40,12 +40,17 @@ def write_error(path: str | Path, e: OSError) -> CofineError:
     return CofineError(f"cannot write {path}: {reason}; {fix}")
 
 
-def check_output_file(path: str | Path, flag: str = "--out", overwrite: bool = False) -> Path:
-    """Fail before any work if output file ``path`` is a directory, exists (without overwrite) or
-    cannot be created; returns it as a Path."""
+def check_output_file(
+    path: str | Path, flag: str = "--out", overwrite: bool = False, inputs: Iterable[str | Path | None] = ()
+) -> Path:
+    """Fail before any work if output file ``path`` is a directory, is one of the command's ``inputs``,
+    exists (without overwrite) or cannot be created; returns it as a Path."""
     out = Path(path)
     if out.is_dir():
         raise CofineError(f"{flag} {out} is a directory; give the path of a file to write")
+    for src in inputs:
+        if src is not None and out.exists() and Path(src).exists() and os.path.samefile(out, src):
+            raise CofineError(f"{flag} {out} is also an input of this command; write the result to another file")
     if out.exists() and not overwrite:
         raise CofineError(f"{out} already exists; pass --overwrite to replace it or choose another {flag}")
     parent = out.parent if str(out.parent) else Path(".")

@@ -32,7 +32,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     alpha = check_alpha(args.alpha)
-    out = check_output_file(args.out, "--out", args.overwrite)
+    out = check_output_file(args.out, "--out", args.overwrite, inputs=[args.scores])
     header, records = read_scores(args.scores)
     if not records:
         raise CofineError(

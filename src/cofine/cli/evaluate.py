@@ -100,7 +100,8 @@ def _rows_from_cal_scores(args: argparse.Namespace, val: tuple, val_header: dict
 
 
 def run(args: argparse.Namespace) -> int:
-    out = check_output_file(args.out, "--out", args.overwrite) if args.out else None
+    inputs = [args.scores, args.calibration, args.cal_scores]
+    out = check_output_file(args.out, "--out", args.overwrite, inputs=inputs) if args.out else None
     val_header, val_records = read_scores(args.scores)
     if not val_records:
         raise CofineError(

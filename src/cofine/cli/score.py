@@ -12,6 +12,7 @@ import shutil
 import sys
 import time
 
+from cofine.errors import CofineError
 from cofine.io import check_output_file, sha256_file, versions
 
 
@@ -61,7 +62,9 @@ def run(args: argparse.Namespace) -> int:
     from cofine.scoring import Scorer, Shard, load_model
     from cofine.scoring.shard import barrier, device_for
 
-    out = check_output_file(args.out, "--out", args.overwrite)
+    out = check_output_file(args.out, "--out", args.overwrite, inputs=[args.dataset])
+    if args.max_tokens is not None and args.max_tokens < 1:
+        raise CofineError(f"--max-tokens {args.max_tokens} must be at least 1 (padded tokens per batch)")
     check_style(args.style)
     records = read_dataset(args.dataset)
     lock_output(out)  # one writer of --out and of its resume cache (rank 0 only under a launcher)
