@@ -256,3 +256,14 @@ def test_every_command_refuses_a_binary_input_with_one_line(tmp_path, capsys):
         assert "gzip" in _cli(capsys, *argv), argv
     assert not out.exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bin.jsonl", "bin.yaml"]
+
+
+def test_overflowing_probabilities_are_an_error_not_a_warning(tmp_path):
+    import warnings
+
+    p = tmp_path / "s.jsonl"
+    rec = {**SCORES_REC, "probs": [[1e308] * 6, [0, 0, 1, 0, 0, 0]]}
+    p.write_text(json.dumps(dict(SCORES_HEAD, n_scenarios=1)) + "\n" + json.dumps(rec) + "\n")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        expect_error(read_scores, p, "sum to 1")

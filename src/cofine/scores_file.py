@@ -85,7 +85,9 @@ def _check_record(rec: Any, where: str) -> dict:
         raise CofineError(
             f"{where}: {len(actions)} actions but {arr.shape[0]} probability rows; they must match, {_FIX}"
         )
-    if not np.all(np.isfinite(arr)) or np.any(arr < 0) or np.any(np.abs(arr.sum(axis=1) - 1.0) > SUM_TOL):
+    with np.errstate(over="ignore", invalid="ignore"):  # 1e308 rows overflow: an error below, not a warning
+        bad = not np.all(np.isfinite(arr)) or np.any(arr < 0) or np.any(np.abs(arr.sum(axis=1) - 1.0) > SUM_TOL)
+    if bad:
         raise CofineError(f"{where}: 'probs' rows must be non-negative and sum to 1; {_FIX}")
     return rec
 
