@@ -268,3 +268,15 @@ def test_out_naming_an_input_is_refused(tmp_path, capsys, make_scores):
 
 def test_score_max_tokens_must_be_positive(tmp_path, capsys):
     one_line_error(capsys, ["score", "x.jsonl", "--max-tokens", "-1", "--out", str(tmp_path / "s.jsonl")], "--max-tokens -1")
+
+
+def test_output_piped_into_head_stops_quietly(monkeypatch, capsys):
+    """`cofine data stats X | head -1`: the pipe closes while cofine prints; no error line, exit 141."""
+    import cofine.cli.data as data
+
+    def closed_pipe(args):
+        raise BrokenPipeError(errno.EPIPE, "Broken pipe")
+
+    monkeypatch.setattr(data, "run_stats", closed_pipe)
+    assert main(["data", "stats", "x.jsonl"]) == 141
+    assert capsys.readouterr().err == ""

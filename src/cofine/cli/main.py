@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import os
 import sys
@@ -69,6 +70,10 @@ def _run(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         print("cofine: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # `cofine data stats X | head`: the reader left; stop quietly, as cat does
+        with contextlib.suppress(OSError, ValueError):  # no flush error at exit either
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
     except OSError as e:  # a disk or permission fault no reader or writer turned into a CofineError
         where = f" ({e.filename})" if e.filename else ""
         print(
