@@ -175,3 +175,50 @@ def test_add_lora_freezes_base_and_keeps_fp32_adapter():
     assert all(p.dtype == torch.bfloat16 for n, p in peft_model.named_parameters() if not p.requires_grad)
     with pytest.raises(CofineError, match="lora.targets \\['qkv'\\] are not modules"):
         add_lora(build_tiny(0), 4, 8, 0.0, ["qkv"], seed=0)
+
+
+def test_top_layers_trains_only_the_top_and_resumes_from_the_prefix_cache(datasets, tmp_path):
+    """lora.top_layers = 1 of the tiny model's 2: LoRA only in layer 1, h_1 cached on disk, resume equal."""
+    extra = ("lora.top_layers=1", f"prefix_cache={tmp_path / 'prefix'}", "optim.schedule=cosine", "optim.warmup_steps=2")
+    cfg = tiny_cfg(datasets, *extra)
+    straight = train(cfg, tmp_path / "straight")
+    adapter = load_file(straight / "adapter" / "adapter_model.safetensors")
+    assert adapter and all(".layers.1." in k for k in adapter)  # nothing below the split is adapted
+    meta = json.loads((straight / "adapter" / "cofine_adapter.json").read_text())
+    assert meta["adapted_layers"] == [1]
+    assert list((tmp_path / "prefix").glob("*/chunk-*.pt"))  # train and M_cal prefixes were stored
+    part = tmp_path / "part"
+    train(cfg, part, stop_after=1)
+    train(cfg, part, resume=True)
+    assert stable_log(part) == stable_log(straight)
+    a, b = (load_file(r / "adapter" / "adapter_model.safetensors") for r in (straight, part))
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=0, atol=0)
+
+
+def test_lr_factor_warms_up_then_decays():
+    from cofine.training.lora import lr_factor
+
+    assert [lr_factor(s, 10, 2, "constant") for s in (0, 1, 2, 9)] == [0.5, 1.0, 1.0, 1.0]
+    cos = [lr_factor(s, 10, 2, "cosine") for s in range(10)]
+    assert cos[:2] == [0.5, 1.0] and cos[2] == 1.0 and all(x > y for x, y in zip(cos[2:-1], cos[3:], strict=True))
+    assert 0.0 < cos[-1] < 0.05
+
+
+@pytest.mark.parametrize(
+    "bad, message",
+    [
+        ("optim.schedule=linear", "optim.schedule must be one of constant, cosine"),
+        ("optim.warmup_steps=-1", "optim.warmup_steps must be >= 0"),
+        ("lora.top_layers=0", "lora.top_layers must be >= 1 or null"),
+    ],
+)
+def test_new_recipe_keys_are_checked(datasets, bad, message):
+    with pytest.raises(CofineError, match=message):
+        tiny_cfg(datasets, bad)
+
+
+def test_top_layers_beyond_the_model_fails_before_the_run_folder_exists(datasets, tmp_path):
+    with pytest.raises(CofineError, match="lora.top_layers 5 must be between 1 and the model's 2 layers"):
+        train(tiny_cfg(datasets, "lora.top_layers=5"), tmp_path / "run")
+    assert not (tmp_path / "run").exists()

@@ -20,10 +20,25 @@ percept order, then what is carried::
     Carrying: nothing.
 
 (``Objects: none.`` when there are none.)
+
+``focus`` — ``compact`` with the mission's objects first and the cell in front stated, for
+learnability at CPU scale (issue 10): the decision mostly depends on where the mission's objects are
+and on what is directly ahead, so those facts come first instead of having to be looked up in the
+object list. Deterministic, computed from the percepts and the mission text only::
+
+    Mission objects: red ball 4 forward 1 right; grey key 3 forward 2 right. In front: yellow key.
+    Walls: 2 back, 5 forward, 1 left, 6 right. Objects: ...; Carrying: nothing.
+
+A mission object is every visible object whose display name ends with a noun phrase of the mission
+("red door" matches "closed red door"), in the order the mission names them, nearest first when
+several match; a carried one reads "grey key carried"; one not visible reads "red ball not seen".
+"In front" is the object or wall in the cell one step forward, or "empty".
 """
 
 from __future__ import annotations
 
+import functools
+import re
 from collections.abc import Callable, Sequence
 
 
@@ -45,7 +60,7 @@ def paper_offset(forward: int, right: int) -> str:
     return " and ".join(parts)
 
 
-def paper_observation(percepts: Sequence[Sequence], carrying: str | None) -> str:
+def paper_observation(percepts: Sequence[Sequence], carrying: str | None, mission: str = "") -> str:
     """Appendix A's observation text."""
     sentences = [f"You see {_article(name)} {name} {paper_offset(f, r)}." for name, f, r in percepts]
     if carrying:
@@ -63,7 +78,7 @@ def compact_offset(forward: int, right: int) -> str:
     return " ".join(parts)
 
 
-def compact_observation(percepts: Sequence[Sequence], carrying: str | None) -> str:
+def compact_observation(percepts: Sequence[Sequence], carrying: str | None, mission: str = "") -> str:
     """Walls as four distances, objects as 'red ball 4 forward 1 right', then what is carried."""
     walls = [(f, r) for name, f, r in percepts if name == "wall"]
     objects = [(name, f, r) for name, f, r in percepts if name != "wall"]
@@ -80,7 +95,43 @@ def compact_observation(percepts: Sequence[Sequence], carrying: str | None) -> s
     return " ".join(text)
 
 
-STYLES: dict[str, Callable[[Sequence[Sequence], str | None], str]] = {
+@functools.cache
+def _noun_pattern() -> re.Pattern:
+    """Every mission noun phrase of both distributions ("red ball", "traffic cone", ...), longest first."""
+    from cofine.envs.objects import COLORS, MISSION_NOUN
+
+    nouns = {t.format(color=c) for table in MISSION_NOUN.values() for t in table.values() for c in COLORS}
+    return re.compile("|".join(re.escape(n) for n in sorted(nouns, key=len, reverse=True)))
+
+
+def mission_nouns(mission: str) -> list[str]:
+    """The object noun phrases of a mission in the order it names them, each once."""
+    found: list[str] = []
+    for m in _noun_pattern().finditer(mission):
+        if m.group(0) not in found:
+            found.append(m.group(0))
+    return found
+
+
+def focus_observation(percepts: Sequence[Sequence], carrying: str | None, mission: str = "") -> str:
+    """Mission objects (with offsets) and the cell in front first, then the ``compact`` text."""
+    parts = []
+    for noun in mission_nouns(mission):
+        hits = sorted((abs(f) + abs(r), f, r, name) for name, f, r in percepts if name.endswith(noun))
+        if hits:
+            parts += [f"{name} {compact_offset(f, r)}" for _, f, r, name in hits]
+        elif carrying and carrying.endswith(noun):
+            parts.append(f"{carrying} carried")
+        else:
+            parts.append(f"{noun} not seen")
+    front = next((name for name, f, r in percepts if f == 1 and r == 0), "empty")
+    head = f"Mission objects: {'; '.join(parts) or 'none'}. In front: {front}."
+    return f"{head} {compact_observation(percepts, carrying)}"
+
+
+Observe = Callable[[Sequence[Sequence], "str | None", str], str]
+STYLES: dict[str, Observe] = {
     "paper": paper_observation,
     "compact": compact_observation,
+    "focus": focus_observation,
 }

@@ -72,7 +72,7 @@ def build_prompt(
     the actions taken so far, as indices 0..5 or names.
     """
     observe = STYLES[check_style(style)]
-    observation = observe(step["percepts"], step.get("carrying"))
+    observation = observe(step["percepts"], step.get("carrying"), mission)
     history = ", ".join(_action_name(a) for a in previous_actions)
     return (
         f"{_HEADER}\n"

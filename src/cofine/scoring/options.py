@@ -36,11 +36,18 @@ def option_logits(
     compute dtype; equals ``model(...).logits[b, last_b, option_ids]`` including Gemma's final
     logit soft-capping.
     """
-    decoder, head = _decoder_and_head(model)
+    decoder, _ = _decoder_and_head(model)
     out = decoder(input_ids=input_ids, attention_mask=attention_mask, use_cache=False)
-    hidden = out.last_hidden_state  # (B, T, H)
-    positions = torch.arange(input_ids.shape[1], device=input_ids.device)  # (T,)
-    last = (attention_mask.to(torch.long) * positions).argmax(dim=1)  # (B,) last real token
+    return answer_logits(model, out.last_hidden_state, attention_mask, option_ids)
+
+
+def answer_logits(
+    model: torch.nn.Module, hidden: torch.Tensor, attention_mask: torch.Tensor, option_ids: torch.Tensor
+) -> torch.Tensor:
+    """(B, K) option logits from the decoder's last hidden state (B, T, H) at each row's last real token."""
+    _, head = _decoder_and_head(model)
+    positions = torch.arange(hidden.shape[1], device=hidden.device)  # (T,)
+    last = (attention_mask.to(hidden.device, torch.long) * positions).argmax(dim=1)  # (B,) last real token
     h_last = hidden[torch.arange(hidden.shape[0], device=hidden.device), last]  # (B, H)
     option_ids = option_ids.to(h_last.device)
     if type(head) is torch.nn.Linear:
@@ -53,6 +60,16 @@ def option_logits(
     if cap:
         logits = torch.tanh(logits / cap) * cap
     return logits
+
+
+def prefix_option_logits(
+    model: torch.nn.Module, hidden: torch.Tensor, attention_mask: torch.Tensor, option_ids: torch.Tensor, split: int
+) -> torch.Tensor:
+    """``option_logits`` from cached hidden states h_N (B, T, H) entering layer ``split``: runs layers
+    split..L−1 only (cofine.scoring.prefix). Equals ``option_logits`` on the tokens up to rounding."""
+    from cofine.scoring.prefix import top_hidden
+
+    return answer_logits(model, top_hidden(model, hidden, attention_mask, split), attention_mask, option_ids)
 
 
 def encode_prompts(tokenizer, prompts: Sequence[str], answer_prefix: str = " ") -> list[list[int]]:

@@ -19,7 +19,15 @@ from cofine.actions import NUM_ACTIONS
 from cofine.errors import CofineError
 from cofine.scoring.cache import ScoreCache
 from cofine.scoring.models import LoadedModel
-from cofine.scoring.options import check_lengths, encode_prompts, length_batches, option_logits, pad_batch
+from cofine.scoring.options import (
+    check_lengths,
+    encode_prompts,
+    length_batches,
+    option_logits,
+    pad_batch,
+    prefix_option_logits,
+)
+from cofine.scoring.prefix import PrefixCache, check_adapter_split, pad_hidden, prefix_setup
 from cofine.scoring.shard import Shard, common_keys, gather_rows
 
 # padded tokens per batch when not given: on CPU the elementwise ops (RMSNorm, GELU, RoPE) are
@@ -62,6 +70,8 @@ class Scorer:
         shard: Shard | None = None,
         flush_every: int = 10,
         compile: bool = False,
+        prefix_split: int = 0,
+        prefix_dir: str | None = None,
     ):
         self.loaded = loaded
         self.batch_size = batch_size
@@ -69,20 +79,37 @@ class Scorer:
         self.progress = progress
         self.shard = shard or Shard.single()
         self.flush_every = flush_every
-        self.cache = ScoreCache(cache_dir, self.setup_key()) if cache_dir else None
         tok = loaded.tokenizer
         self.pad_id = tok.pad_token_id if tok.pad_token_id is not None else 0
+        self.split = prefix_split
+        self.prefix = self._prefix_cache(prefix_dir) if prefix_split else None
+        self.cache = ScoreCache(cache_dir, self.setup_key()) if cache_dir else None
         if compile:
             compile_decoder_layers(loaded.model)
 
     def setup_key(self) -> str:
         """Everything besides the prompt that changes a score (the cache key)."""
         lm = self.loaded
-        return f"{lm.identity}|{lm.adapter_identity}|{lm.dtype_name}|{lm.answer_prefix!r}|{lm.device.type}"
+        key = f"{lm.identity}|{lm.adapter_identity}|{lm.dtype_name}|{lm.answer_prefix!r}|{lm.device.type}"
+        return key + (f"|split={self.split}" if self.split else "")
+
+    def _prefix_cache(self, prefix_dir: str | None) -> PrefixCache:
+        """The frozen-prefix cache at layer N = ``prefix_split`` for this base model (scoring.prefix)."""
+        lm = self.loaded
+        if lm.adapter_identity is not None:
+            check_adapter_split(lm.meta.get("adapted_layers"), self.split, lm.meta.get("path", lm.adapter_identity))
+        hidden = int(lm.model.config.hidden_size)
+        return PrefixCache(prefix_setup(lm.identity, lm.dtype_name, self.split, lm.answer_prefix, hidden), prefix_dir)
 
     def _run_batch(self, seqs: list[list[int]]) -> np.ndarray:
-        ids, mask = pad_batch(seqs, self.pad_id, self.loaded.device)  # (B, T), (B, T)
-        logits = option_logits(self.loaded.model, ids, mask, self.loaded.option_ids)  # (B, 6)
+        lm = self.loaded
+        if self.prefix is None:
+            ids, mask = pad_batch(seqs, self.pad_id, lm.device)  # (B, T), (B, T)
+            logits = option_logits(lm.model, ids, mask, lm.option_ids)  # (B, 6)
+        else:
+            rows = self.prefix.rows(lm.model, seqs, self.split, device=lm.device, pad_id=self.pad_id, flush=False)
+            hidden, mask = pad_hidden(rows, lm.device)  # (B, T, H), (B, T)
+            logits = prefix_option_logits(lm.model, hidden, mask, lm.option_ids, self.split)  # (B, 6)
         return torch.softmax(logits.float(), dim=-1).cpu().numpy()  # (B, 6)
 
     def score_prompts(self, prompts: Sequence[str], labels: Sequence[str] | None = None) -> np.ndarray:
@@ -124,6 +151,8 @@ class Scorer:
         finally:  # keep what was scored, also on Ctrl-C or an error, so a re-run resumes
             if self.cache is not None:
                 self.cache.flush()
+            if self.prefix is not None:
+                self.prefix.flush()
         for i, row in gather_rows(done, self.shard).items():
             out[i] = row
         if np.isnan(out).any():  # a bug, not bad input: every prompt must have been scored somewhere

@@ -39,6 +39,9 @@ class LoraSection:
     alpha: int = 128  # peft lora_alpha ("LoRA scaling 128", Appendix B)
     dropout: float = 0.0
     targets: list[str] = field(default_factory=lambda: ["q_proj", "k_proj", "v_proj", "o_proj"])
+    # adapt only the top N decoder layers (None = every layer, the paper); the frozen layers below give
+    # the same hidden states in every epoch, so they are computed once (cofine.scoring.prefix)
+    top_layers: int | None = None
 
 
 @dataclass
@@ -49,6 +52,8 @@ class OptimSection:
     steps_per_epoch: int | None = None  # mini-batches per epoch; None = one pass over the phase's pool
     seed: int = 0
     max_grad_norm: float | None = None  # None = no clipping (the paper does not clip)
+    schedule: str = "constant"  # constant (the paper) | cosine: decay to 0 over the run after the warm-up
+    warmup_steps: int = 0  # linear warm-up from 0 over the first N optimiser steps
 
 
 @dataclass
@@ -86,11 +91,13 @@ class TrainConfig:
     curriculum: CurriculumSection = field(default_factory=CurriculumSection)
     progress: bool = True  # tqdm bar (not part of the run's identity)
     threads: int | None = None  # torch CPU threads; None = torch's default (1 is best on a busy shared CPU)
+    prefix_cache: str | None = None  # folder for the frozen-prefix activations (lora.top_layers); None = RAM only
 
 
 # keys that may differ between a run and its --resume: display, CPU threads, the device, and the dataset
 # paths (the data's identity is its sha256, checked separately in meta.json), so a moved folder resumes
-VOLATILE_KEYS = ("progress", "threads", "model.device", "data.train", "data.cal")
+VOLATILE_KEYS = ("progress", "threads", "model.device", "data.train", "data.cal", "prefix_cache")
+SCHEDULES = ("constant", "cosine")
 
 
 def _normalise(data: dict) -> dict:
@@ -160,6 +167,12 @@ def validate(cfg: TrainConfig) -> TrainConfig:
             raise CofineError(f"{key} must be > 0, got {val}")
     if o.steps_per_epoch is not None and o.steps_per_epoch <= 0:
         raise CofineError(f"optim.steps_per_epoch must be >= 1 or null (one pass), got {o.steps_per_epoch}")
+    if o.schedule not in SCHEDULES:
+        raise CofineError(f"optim.schedule must be one of {', '.join(SCHEDULES)}, got {o.schedule!r}")
+    if o.warmup_steps < 0:
+        raise CofineError(f"optim.warmup_steps must be >= 0, got {o.warmup_steps}")
+    if cfg.lora.top_layers is not None and cfg.lora.top_layers < 1:
+        raise CofineError(f"lora.top_layers must be >= 1 or null (every layer), got {cfg.lora.top_layers}")
     if cfg.lora.r <= 0 or not cfg.lora.targets:
         raise CofineError("lora.r must be >= 1 and lora.targets must name at least one module")
     if cfg.threads is not None and cfg.threads < 1:

@@ -25,11 +25,19 @@ import torch
 from cofine.config import to_dict
 from cofine.errors import CofineError
 from cofine.io import atomic_write_json, sha256_file, versions, write_jsonl
+from cofine.scoring.prefix import num_layers, pad_hidden, split_of
 from cofine.training import checkpoint as ckpt
 from cofine.training.config import TrainConfig, validate
 from cofine.training.curriculum import build_pools, make_phases, phase_at, unscheduled_families
 from cofine.training.data import StepPairs, build_pairs, collate, epoch_batches, load_records, steps_in_epoch
-from cofine.training.lora import OptionHead, add_lora, autocast, load_trainable_state, trainable_state
+from cofine.training.lora import (
+    OptionHead,
+    add_lora,
+    autocast,
+    load_trainable_state,
+    lr_factor,
+    trainable_state,
+)
 from cofine.training.losses import make_loss
 
 TERM_KEYS = ("loss", "ce", "cp", "ui", "in_set", "set_size", "singleton", "acc")
@@ -69,11 +77,20 @@ def calibrate_delta(loaded, records: list[dict], cfg: TrainConfig, accel) -> tup
     """
     from cofine.conformal import FullSetsWarning, calibrate, evaluate_sets
     from cofine.scoring import Scorer, Shard
+    from cofine.scoring.prefix import split_of
 
     was_training = loaded.model.training
     loaded.model.eval()
     shard = Shard(accel.process_index, accel.num_processes)
-    scorer = Scorer(loaded, batch_size=cfg.conformal.batch_size, progress=cfg.progress, shard=shard)
+    split = split_of(loaded.model, cfg.lora.top_layers)
+    scorer = Scorer(
+        loaded,
+        batch_size=cfg.conformal.batch_size,
+        progress=cfg.progress,
+        shard=shard,
+        prefix_split=split,
+        prefix_dir=cfg.prefix_cache,
+    )
     probs = scorer.score_dataset(records, cfg.data.style)  # list of (H_i, 6)
     loaded.model.train(was_training)
     actions = [np.asarray(r["actions"]) for r in records]
@@ -104,15 +121,25 @@ def _run_epoch(run: _Run, batches: np.ndarray, bar, epoch: int) -> dict[str, flo
     sums = torch.zeros(len(TERM_KEYS), dtype=torch.float64)
     pad = loaded.tokenizer.pad_token_id or 0
     run.head.train()
+    first = sum(run.n_steps[e] for e in range(1, epoch))  # global index of this epoch's first step
+    total = sum(run.n_steps.values())
     for step, gidx in enumerate(batches, 1):
-        ids, mask, y = collate(run.pairs, gidx[rank * b : (rank + 1) * b], pad, accel.device)
+        mine = gidx[rank * b : (rank + 1) * b]
+        if run.hidden is not None:  # cached h_N of the frozen layers: run the top layers only
+            inputs, mask = pad_hidden([run.hidden[i] for i in mine], accel.device)  # (b, T, H), (b, T)
+            y = torch.as_tensor(run.pairs.targets[mine], dtype=torch.long, device=accel.device)  # (b,)
+        else:
+            inputs, mask, y = collate(run.pairs, mine, pad, accel.device)
         with autocast(accel.device, loaded.dtype):
-            logits = run.head(ids, mask)  # (b, 6)
+            logits = run.head(inputs, mask)  # (b, 6)
         loss, terms = run.loss_fn(logits, y, run.delta)
         _check_finite(loss, accel, epoch, step, run.run_dir, run.epoch)
         accel.backward(loss)
         if cfg.optim.max_grad_norm:
             accel.clip_grad_norm_(run.head.parameters(), cfg.optim.max_grad_norm)
+        factor = lr_factor(first + step - 1, total, cfg.optim.warmup_steps, cfg.optim.schedule)
+        for group in run.optimizer.param_groups:
+            group["lr"] = cfg.optim.lr * factor
         run.optimizer.step()
         run.optimizer.zero_grad(set_to_none=True)
         terms = {"loss": loss.detach(), **terms}
@@ -177,6 +204,8 @@ class _Run:
     delta: float | None = None
     log: list[dict] = field(default_factory=list)
     last_plot: float = 0.0
+    split: int = 0  # N: layers below are frozen and their output cached (lora.top_layers)
+    hidden: list | None = None  # (T_i, H) h_N of every training pair when split > 0
 
 
 def _setup(cfg: TrainConfig, run_dir: Path, resume: bool, overwrite: bool, accel) -> _Run:
@@ -192,7 +221,11 @@ def _setup(cfg: TrainConfig, run_dir: Path, resume: bool, overwrite: bool, accel
     loss_fn = make_loss(cfg.method.name, cfg.method.lam, cfg.method.psi, cfg.method.temperature, cfg.method.beta)
     loaded = _load(cfg, str(accel.device))
     ckpt.seed_everything(cfg.optim.seed)
-    model = add_lora(loaded.model, cfg.lora.r, cfg.lora.alpha, cfg.lora.dropout, cfg.lora.targets, cfg.optim.seed)
+    split = split_of(loaded.model, cfg.lora.top_layers)
+    layers = list(range(split, num_layers(loaded.model))) if split else None
+    model = add_lora(
+        loaded.model, cfg.lora.r, cfg.lora.alpha, cfg.lora.dropout, cfg.lora.targets, cfg.optim.seed, layers
+    )
     loaded = dataclasses.replace(loaded, model=model)
     pairs = build_pairs(train_records, cfg.data.style, _encode(loaded))
     phases = make_phases(cfg.curriculum)
@@ -207,15 +240,35 @@ def _setup(cfg: TrainConfig, run_dir: Path, resume: bool, overwrite: bool, accel
         load_trainable_state(model, saved["trainable"], str(run_dir / ckpt.CKPT_DIR))
         optimizer.load_state_dict(saved["optimizer"])
         ckpt.set_rng_state(saved["state"]["rng"], saved["torch_rng"])
-    head, optimizer = accel.prepare(OptionHead(model, loaded.option_ids), optimizer)
+    head, optimizer = accel.prepare(OptionHead(model, loaded.option_ids, split), optimizer)
     n_steps = {
         e: steps_in_epoch(len(pools[phase_at(phases, e).index]), b_global, cfg.optim.steps_per_epoch)
         for e in range(1, cfg.optim.epochs + 1)
     }
     run = _Run(cfg, run_dir, accel, loaded, head, optimizer, loss_fn, pairs, phases, pools, cal_records, n_steps)
+    if split:
+        run.split, run.hidden = split, _prefix_rows(loaded, cfg, pairs, split)
     if saved is not None:
         run.epoch, run.delta, run.log = saved["state"]["epoch"], saved["state"]["delta"], saved["state"]["log"]
     return run
+
+
+def _prefix_rows(loaded, cfg: TrainConfig, pairs: StepPairs, split: int) -> list:
+    """h_N (T_i, H) of every training pair from the frozen layers 0..N−1, cached (cofine.scoring.prefix)."""
+    from cofine.scoring.prefix import PrefixCache, prefix_setup
+
+    hidden = int(loaded.model.config.hidden_size)
+    cache = PrefixCache(prefix_setup(loaded.identity, loaded.dtype_name, split, loaded.answer_prefix, hidden), cfg.prefix_cache)
+    pad = loaded.tokenizer.pad_token_id or 0
+    return cache.rows(
+        loaded.model,
+        pairs.input_ids,
+        split,
+        device=loaded.device,
+        batch_size=cfg.conformal.batch_size,
+        pad_id=pad,
+        autocast=lambda: autocast(loaded.device, loaded.dtype),
+    )
 
 
 def _epoch(run: _Run, epoch: int, bar) -> None:
@@ -302,6 +355,14 @@ def train(
     return run_dir
 
 
+def _adapted_layers(model, cfg: TrainConfig) -> list[int] | None:
+    """The decoder layers the adapter changes (None = every layer): a scorer may reuse cached h_N for N ≤ min."""
+    from cofine.scoring.prefix import num_layers, split_of
+
+    split = split_of(model, cfg.lora.top_layers)
+    return list(range(split, num_layers(model))) if split else None
+
+
 def _main_only(accel, fn) -> None:
     """Run ``fn`` on the main process; a CofineError there is raised on every rank (no DDP hang)."""
     from accelerate.utils import broadcast_object_list
@@ -352,6 +413,7 @@ def _finish(run_dir: Path, loaded, cfg: TrainConfig, final, final_metrics: dict,
         "method": cfg.method.name,
         "lambda": cfg.method.lam,
         "epochs": len(log),
+        "adapted_layers": _adapted_layers(loaded.model, cfg),
         "calibration": final.to_dict(),
         "run_config": to_dict(cfg),
     }

@@ -16,8 +16,17 @@ from torch import nn
 from cofine.errors import CofineError
 
 
-def add_lora(model: nn.Module, r: int, alpha: int, dropout: float, targets: list[str], seed: int) -> nn.Module:
-    """Wrap ``model`` with peft LoRA on ``targets``; only the adapter is trainable (fp32)."""
+def add_lora(
+    model: nn.Module,
+    r: int,
+    alpha: int,
+    dropout: float,
+    targets: list[str],
+    seed: int,
+    layers: list[int] | None = None,
+) -> nn.Module:
+    """Wrap ``model`` with peft LoRA on ``targets`` (in decoder ``layers`` only, all if None); only the
+    adapter is trainable (fp32)."""
     from peft import LoraConfig, get_peft_model
 
     names = {n.rsplit(".", 1)[-1] for n, _ in model.named_modules()}
@@ -31,7 +40,13 @@ def add_lora(model: nn.Module, r: int, alpha: int, dropout: float, targets: list
         p.requires_grad_(False)
     torch.manual_seed(seed)  # LoRA A is initialised randomly: same seed → same initial adapter
     cfg = LoraConfig(
-        r=r, lora_alpha=alpha, lora_dropout=dropout, target_modules=list(targets), bias="none", task_type="CAUSAL_LM"
+        r=r,
+        lora_alpha=alpha,
+        lora_dropout=dropout,
+        target_modules=list(targets),
+        bias="none",
+        task_type="CAUSAL_LM",
+        layers_to_transform=list(layers) if layers is not None else None,
     )
     peft_model = get_peft_model(model, cfg)
     for p in trainable_parameters(peft_model):
@@ -65,18 +80,37 @@ def autocast(device: torch.device, dtype: torch.dtype) -> contextlib.AbstractCon
 
 
 class OptionHead(nn.Module):
-    """``forward(input_ids, attention_mask) -> (B, 6)`` option logits; the module DDP wraps.
+    """``forward(inputs, attention_mask) -> (B, 6)`` option logits; the module DDP wraps.
 
-    Calling ``option_logits`` through this module (rather than on submodules of the model) keeps
-    DistributedDataParallel's gradient hooks in the path.
+    ``inputs`` are token ids (B, T), or with ``split`` = N > 0 the cached hidden states (B, T, H)
+    entering layer N (only layers N..L−1 run, cofine.scoring.prefix). Calling the scorer's functions
+    through this module (rather than on submodules of the model) keeps DDP's gradient hooks in the path.
     """
 
-    def __init__(self, model: nn.Module, option_ids: torch.Tensor):
+    def __init__(self, model: nn.Module, option_ids: torch.Tensor, split: int = 0):
         super().__init__()
         self.model = model
+        self.split = split
         self.register_buffer("option_ids", option_ids.clone(), persistent=False)
 
-    def forward(self, input_ids: torch.Tensor, attention_mask: torch.Tensor) -> torch.Tensor:
+    def forward(self, inputs: torch.Tensor, attention_mask: torch.Tensor) -> torch.Tensor:
         from cofine.scoring import option_logits
+        from cofine.scoring.options import prefix_option_logits
 
-        return option_logits(self.model, input_ids, attention_mask, self.option_ids)  # (B, 6)
+        if self.split:
+            return prefix_option_logits(self.model, inputs, attention_mask, self.option_ids, self.split)  # (B, 6)
+        return option_logits(self.model, inputs, attention_mask, self.option_ids)  # (B, 6)
+
+
+def lr_factor(step: int, total: int, warmup: int, schedule: str) -> float:
+    """Multiplier of optim.lr at optimiser step ``step`` (0-based) of ``total``: linear warm-up over
+    ``warmup`` steps, then constant or cosine decay to 0. A pure function of the step, so a resumed
+    run sets the same learning rates as an uninterrupted one without scheduler state."""
+    import math
+
+    if warmup and step < warmup:
+        return (step + 1) / warmup
+    if schedule == "cosine":
+        span = max(1, total - warmup)
+        return 0.5 * (1.0 + math.cos(math.pi * min(step - warmup, span) / span))
+    return 1.0
