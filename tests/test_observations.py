@@ -141,3 +141,26 @@ def test_minicity_display_names():
     text = paper_observation(*percepts(env))
     assert "You see a fire hydrant 3 steps forward and 1 step right." in text
     assert not any(word in text for word in ("key", "ball", "box"))
+
+
+def test_focus_puts_the_mission_objects_and_the_cell_in_front_first():
+    from cofine.prompts.observation import focus_observation, mission_nouns
+
+    percepts = [["wall", -2, 0], ["red ball", 4, 1], ["red ball", 1, 0], ["closed grey door", 3, -2], ["blue box", 2, 2]]
+    text = focus_observation(percepts, None, "go to the grey door after you pick up a red ball")
+    assert mission_nouns("go to the grey door after you pick up a red ball") == ["grey door", "red ball"]
+    # mission order, nearest first among several matches, then the cell in front, then the compact text
+    assert text.startswith(
+        "Mission objects: closed grey door 3 forward 2 left; red ball 1 forward; red ball 4 forward 1 right. "
+        "In front: red ball. Walls: 2 back,"
+    )
+    assert text.endswith("Carrying: nothing.")
+
+
+def test_focus_says_carried_not_seen_and_empty():
+    from cofine.prompts.observation import focus_observation
+
+    text = focus_observation([["wall", 1, 0]], "green key", "put the green key next to the purple box")
+    assert text.startswith("Mission objects: green key carried; purple box not seen. In front: wall.")
+    city = focus_observation([["fire hydrant", 0, 2]], None, "go to the fire hydrant")
+    assert city.startswith("Mission objects: fire hydrant 2 right. In front: empty.")

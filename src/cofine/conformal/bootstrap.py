@@ -1,0 +1,137 @@
+"""Paired bootstrap confidence intervals for a difference of §4.1 metrics between two methods. Pure numpy.
+
+Table 1's "CoFine vs UA" difference is a difference of two random quantities: each method's models
+(one per seed) are calibrated on a calibration draw (Algorithm 1) and evaluated on a validation draw.
+The interval here resamples all three sources at once, paired between the methods:
+
+    for b = 1..B:  seeds* ~ seeds (with replacement), cal* ~ M_cal scenarios, val* ~ validation scenarios
+                   for each s in seeds*:  δ_m = Alg. 1 on cal* with model (m, s);  x_m,s = metric on val* at δ_m
+                   d_b = mean_s x_B,s − mean_s x_A,s
+    CI = the (1 − level)/2 and (1 + level)/2 percentiles of d_1..d_B
+
+Re-drawing the calibration and validation scenarios in every replicate stands in for giving each seed
+its own calibration and validation sets: the interval includes the variance of those draws, not only
+that of the seeds. Both methods see the same resampled scenarios (paired), so the scenario-to-scenario
+variance they share cancels.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from cofine.conformal.calibration import FullSetsWarning, calibrate_scores, true_action_scores
+from cofine.errors import CofineError
+
+DIFF_METRICS = ("set_size", "help_rate", "verification_rate", "coverage")
+
+
+@dataclass(frozen=True)
+class ModelScores:
+    """One model's scores: calibration and validation, (H_i, 6) per scenario, same scenarios for every model."""
+
+    cal: Sequence[np.ndarray]
+    val: Sequence[np.ndarray]
+
+
+@dataclass(frozen=True)
+class DifferenceCI:
+    """B − A of one metric: the point estimate on the data as drawn and its bootstrap interval."""
+
+    metric: str
+    diff: float
+    lo: float
+    hi: float
+    level: float
+    n_boot: int
+
+    def excludes_zero(self) -> bool:
+        return self.lo > 0 or self.hi < 0
+
+    def to_dict(self) -> dict:
+        return {"metric": self.metric, "diff": self.diff, "lo": self.lo, "hi": self.hi, "level": self.level, "n_boot": self.n_boot}
+
+
+def _per_scenario(val: Sequence[np.ndarray], val_actions: Sequence[np.ndarray], delta: float) -> np.ndarray:
+    """(D, 5) per validation scenario: summed |C(t)|, helped steps, steps, covered at every step, all singletons."""
+    out = np.empty((len(val), 5))
+    for i, (p, a) in enumerate(zip(val, val_actions, strict=True)):
+        sets = np.asarray(p) >= delta  # (H, 6)
+        size = sets.sum(axis=1)  # (H,)
+        out[i] = (size.sum(), (size > 1).sum(), len(a), sets[np.arange(len(a)), a].all(), (size == 1).all())
+    return out
+
+
+def _metrics(stats: np.ndarray, weights: np.ndarray) -> dict[str, float]:
+    """§4.1 metrics of validation scenarios weighted by how often the bootstrap drew each (D,)."""
+    tot = weights @ stats  # (5,)
+    n = weights.sum()
+    return {
+        "set_size": tot[0] / tot[2],
+        "help_rate": tot[1] / tot[2],
+        "coverage": tot[3] / n,
+        "verification_rate": tot[4] / n,
+    }
+
+
+def _delta(conformity: np.ndarray, counts: np.ndarray, alpha: float) -> float:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FullSetsWarning)  # a full-set replicate is a legitimate draw
+        return calibrate_scores(np.repeat(conformity, counts), alpha).delta
+
+
+def paired_difference_ci(
+    a: Sequence[ModelScores],
+    b: Sequence[ModelScores],
+    cal_actions: Sequence[np.ndarray],
+    val_actions: Sequence[np.ndarray],
+    alpha: float,
+    *,
+    metrics: Sequence[str] = DIFF_METRICS,
+    n_boot: int = 1000,
+    level: float = 0.95,
+    seed: int = 0,
+) -> dict[str, DifferenceCI]:
+    """CI of mean_seeds(B) − mean_seeds(A) for each metric at 1 − α (see the module docstring).
+
+    ``a`` and ``b`` hold one ModelScores per seed (seed s of A is paired with seed s of B); every model
+    is scored on the same calibration and validation scenarios with the given expert actions.
+    """
+    if not a or len(a) != len(b):
+        raise CofineError(f"paired bootstrap needs the same number (>= 1) of seeds for both methods, got {len(a)} and {len(b)}")
+    unknown = [m for m in metrics if m not in DIFF_METRICS]
+    if unknown:
+        raise CofineError(f"unknown metrics {unknown}; choose from {', '.join(DIFF_METRICS)}")
+    conf = {(k, s): true_action_scores(m.cal, cal_actions) for k, ms in (("a", a), ("b", b)) for s, m in enumerate(ms)}
+    n_seed, n_cal, n_val = len(a), len(cal_actions), len(val_actions)
+
+    def diff(seed_counts: np.ndarray, cal_counts: np.ndarray, val_w: np.ndarray) -> dict[str, float]:
+        sums = {"a": dict.fromkeys(metrics, 0.0), "b": dict.fromkeys(metrics, 0.0)}
+        for s in np.flatnonzero(seed_counts):
+            for k, ms in (("a", a), ("b", b)):
+                stats = _per_scenario(ms[s].val, val_actions, _delta(conf[k, s], cal_counts, alpha))
+                for m, v in _metrics(stats, val_w).items():
+                    if m in sums[k]:
+                        sums[k][m] += seed_counts[s] * v
+        total = seed_counts.sum()
+        return {m: (sums["b"][m] - sums["a"][m]) / total for m in metrics}
+
+    point = diff(np.ones(n_seed, int), np.ones(n_cal, int), np.ones(n_val))
+    rng = np.random.default_rng(seed)
+    draws = {m: np.empty(n_boot) for m in metrics}
+    for i in range(n_boot):
+        d = diff(
+            np.bincount(rng.integers(0, n_seed, n_seed), minlength=n_seed),
+            np.bincount(rng.integers(0, n_cal, n_cal), minlength=n_cal),
+            np.bincount(rng.integers(0, n_val, n_val), minlength=n_val).astype(float),
+        )
+        for m in metrics:
+            draws[m][i] = d[m]
+    q = (1 - level) / 2
+    return {
+        m: DifferenceCI(m, float(point[m]), float(np.quantile(draws[m], q)), float(np.quantile(draws[m], 1 - q)), level, n_boot)
+        for m in metrics
+    }

@@ -1,0 +1,60 @@
+"""Paired bootstrap CI of B − A (cofine.conformal.bootstrap) on hand-made scores."""
+
+import numpy as np
+import pytest
+
+from cofine.conformal import calibrate, evaluate_sets
+from cofine.conformal.bootstrap import ModelScores, paired_difference_ci
+from cofine.errors import CofineError
+
+
+def _scores(rng, actions, sharp):
+    out = []
+    for a in actions:
+        logits = rng.normal(size=(len(a), 6))
+        logits[np.arange(len(a)), a] += sharp
+        out.append(np.exp(logits) / np.exp(logits).sum(axis=1, keepdims=True))
+    return out
+
+
+@pytest.fixture(scope="module")
+def data():
+    rng = np.random.default_rng(0)
+    cal = [rng.integers(0, 6, size=rng.integers(1, 5)) for _ in range(60)]
+    val = [rng.integers(0, 6, size=rng.integers(1, 5)) for _ in range(60)]
+    weak = [ModelScores(_scores(rng, cal, 1.0), _scores(rng, val, 1.0)) for _ in range(2)]
+    strong = [ModelScores(_scores(rng, cal, 4.0), _scores(rng, val, 4.0)) for _ in range(2)]
+    return cal, val, weak, strong
+
+
+def test_identical_methods_give_zero_and_a_zero_width_interval(data):
+    cal, val, weak, _ = data
+    ci = paired_difference_ci(weak, weak, cal, val, 0.1, n_boot=50)
+    for m in ("set_size", "help_rate", "verification_rate", "coverage"):
+        assert ci[m].diff == 0 and ci[m].lo == 0 and ci[m].hi == 0 and not ci[m].excludes_zero()
+
+
+def test_a_sharper_method_has_smaller_sets_with_an_interval_below_zero(data):
+    cal, val, weak, strong = data
+    ci = paired_difference_ci(weak, strong, cal, val, 0.1, n_boot=200, seed=1)
+    assert ci["set_size"].hi < 0 and ci["set_size"].excludes_zero()
+    assert ci["set_size"].lo <= ci["set_size"].diff <= ci["set_size"].hi
+    assert ci["verification_rate"].lo > 0
+
+
+def test_point_estimate_is_the_difference_of_the_seed_means(data):
+    cal, val, weak, strong = data
+
+    def mean_size(models):
+        return np.mean([evaluate_sets(m.val, val, calibrate(m.cal, cal, 0.1).delta)["set_size"] for m in models])
+
+    ci = paired_difference_ci(weak, strong, cal, val, 0.1, metrics=["set_size"], n_boot=10)
+    assert ci["set_size"].diff == pytest.approx(mean_size(strong) - mean_size(weak))
+
+
+def test_unpaired_seed_counts_and_unknown_metrics_are_refused(data):
+    cal, val, weak, strong = data
+    with pytest.raises(CofineError, match="same number"):
+        paired_difference_ci(weak, strong[:1], cal, val, 0.1)
+    with pytest.raises(CofineError, match="unknown metrics"):
+        paired_difference_ci(weak, strong, cal, val, 0.1, metrics=["accuracy"])
