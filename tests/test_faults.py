@@ -280,3 +280,30 @@ def test_output_piped_into_head_stops_quietly(monkeypatch, capsys):
     monkeypatch.setattr(data, "run_stats", closed_pipe)
     assert main(["data", "stats", "x.jsonl"]) == 141
     assert capsys.readouterr().err == ""
+
+
+def test_ctrl_c_while_starting_up_is_one_line(monkeypatch, capsys):
+    import cofine.cli.main as cli
+
+    def interrupted(argv=None):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(cli, "parse_args", interrupted)
+    assert cli.main(["data", "stats", "x"]) == 130
+    assert capsys.readouterr().err == "cofine: interrupted\n"
+
+
+def test_ctrl_c_inside_an_extension_import_is_an_interruption(monkeypatch, capsys):
+    """numpy turns a Ctrl-C during its C import into an ImportError; that is still 'interrupted'."""
+    import cofine.cli.main as cli
+
+    def import_hit_by_ctrl_c(argv=None):
+        try:
+            cli._on_sigint(signal.SIGINT, None)
+        except KeyboardInterrupt:
+            raise ImportError("PyCapsule_Import could not import module 'datetime'") from None
+
+    monkeypatch.setattr(cli, "parse_args", import_hit_by_ctrl_c)
+    monkeypatch.setattr(cli, "_SIGINT_SEEN", False)
+    assert cli.main([]) == 130
+    assert capsys.readouterr().err == "cofine: interrupted\n"

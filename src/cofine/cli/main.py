@@ -6,7 +6,9 @@ import argparse
 import contextlib
 import importlib
 import os
+import signal
 import sys
+import threading
 
 # Spinning OpenMP workers made torch 4-70x slower on a shared 2-core CPU (docs/scoring.md); must be
 # set before torch is imported. An explicit user setting wins.
@@ -14,6 +16,7 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 from cofine import __version__
 from cofine.errors import CofineError
+from cofine.locks import release_all
 
 # sub-command modules; each defines register(subparsers) and sets args.func
 _COMMANDS = ["data", "score", "calibrate", "evaluate", "plan", "interventions", "train", "experiment"]
@@ -50,14 +53,36 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return args
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = parse_args(argv)
-    try:
-        return _run(args)
-    finally:
-        from cofine.locks import release_all
+_SIGINT_SEEN = False
 
+
+def _on_sigint(signum: int, frame: object) -> None:
+    """Python's own Ctrl-C handler, remembering that it fired: a Ctrl-C inside a C extension's import
+    (numpy, torch) surfaces as an ImportError, which is then an interruption too, not a traceback."""
+    global _SIGINT_SEEN
+    _SIGINT_SEEN = True
+    raise KeyboardInterrupt
+
+
+def main(argv: list[str] | None = None) -> int:
+    own = threading.current_thread() is threading.main_thread()
+    own = own and signal.getsignal(signal.SIGINT) is signal.default_int_handler  # not where it is ignored
+    if own:
+        signal.signal(signal.SIGINT, _on_sigint)
+    try:
+        return _run(parse_args(argv))
+    except KeyboardInterrupt:  # Ctrl-C while the sub-commands are imported (seconds on a busy machine)
+        print("cofine: interrupted", file=sys.stderr)
+        return 130
+    except Exception:
+        if not _SIGINT_SEEN:
+            raise
+        print("cofine: interrupted", file=sys.stderr)
+        return 130
+    finally:
         release_all()  # the command is over: its run folders and outputs are free again
+        if own:
+            signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def _run(args: argparse.Namespace) -> int:
