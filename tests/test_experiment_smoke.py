@@ -91,3 +91,29 @@ def test_resume_reuses_finished_and_redoes_only_missing_subruns(smoke):
             assert (out / "done" / name).stat().st_mtime_ns == mtime  # finished sub-runs untouched
     assert res2["tables"]["table1"] == res["tables"]["table1"]
     assert main(["experiment", "smoke", "--out", str(out), "data.n_val=13"]) == 2
+
+
+def test_table1_has_the_paired_bootstrap_difference(smoke):
+    _, res = smoke
+    d = res["tables"]["table1"]["differences"]
+    assert d["a"] == "ua" and d["b"] == "cofine-l0.1" and d["seeds"] == 3
+    t1 = {r["group"]: r["stats"] for r in res["tables"]["table1"]["rows"]}
+    for m in ("set_size", "help_rate", "verification_rate", "coverage"):
+        ci = d["ci"][m]
+        assert ci["lo"] <= ci["diff"] <= ci["hi"] and ci["n_boot"] == 1000
+        # the point estimate is the difference of the seed means of Table 1
+        assert ci["diff"] == pytest.approx(t1["cofine-l0.1"][m]["mean"] - t1["ua"][m]["mean"], abs=1e-9)
+    assert "paired 95% bootstrap interval over 3 seed pair(s)" in (smoke[0] / "REPORT.md").read_text()
+
+
+def test_top_layers_sweep_shares_one_prefix_cache(tmp_path):
+    """train.lora.top_layers=1: training and every scoring sub-run reuse out/prefix-cache (one setup)."""
+    out = tmp_path / "run"
+    args = ["experiment", "smoke", "--out", str(out), "runtime.progress=false", "methods.seeds=[0]",
+            "methods.cofine_lambdas=[0.1]", "methods.ui=false", "train.lora.top_layers=1"]
+    assert main(args) == 0
+    (setup,) = (out / "prefix-cache").iterdir()  # one base model, one split: every sub-run shares it
+    assert "split=1" in (setup / "MANIFEST.json").read_text()
+    assert list(setup.glob("chunk-*.pt"))
+    meta = json.loads((out / "runs" / "ua-l0-s0" / "adapter" / "cofine_adapter.json").read_text())
+    assert meta["adapted_layers"] == [1]

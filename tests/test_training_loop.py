@@ -222,3 +222,22 @@ def test_top_layers_beyond_the_model_fails_before_the_run_folder_exists(datasets
     with pytest.raises(CofineError, match="lora.top_layers 5 must be between 1 and the model's 2 layers"):
         train(tiny_cfg(datasets, "lora.top_layers=5"), tmp_path / "run")
     assert not (tmp_path / "run").exists()
+
+
+def test_init_adapter_warm_starts_from_a_finished_run_and_checks_its_layout(datasets, tmp_path):
+    warm = train(tiny_cfg(datasets, "lora.top_layers=1", "optim.epochs=1"), tmp_path / "warm")
+    fork = train(tiny_cfg(datasets, "lora.top_layers=1", "optim.epochs=1", "optim.lr=1e-9", f"init_adapter={warm / 'adapter'}"),
+                 tmp_path / "fork")
+    a = load_file(warm / "adapter" / "adapter_model.safetensors")
+    b = load_file(fork / "adapter" / "adapter_model.safetensors")
+    assert a.keys() == b.keys()
+    for k in a:  # lr ~ 0: the fork keeps the warm start's weights (a fresh LoRA would have B = 0)
+        torch.testing.assert_close(b[k], a[k], rtol=0, atol=1e-6)
+    assert any(a[k].abs().sum() > 0 for k in a if "lora_B" in k)
+    assert "init_adapter_sha256" in json.loads((fork / "meta.json").read_text())
+    with pytest.raises(CofineError, match="was trained for tiny:0 on layers \\[1\\], not tiny:0 on layers None"):
+        train(tiny_cfg(datasets, f"init_adapter={warm / 'adapter'}"), tmp_path / "bad")
+    with pytest.raises(CofineError, match="another LoRA layout"):
+        train(tiny_cfg(datasets, "lora.top_layers=1", "lora.r=4", f"init_adapter={warm / 'adapter'}"), tmp_path / "bad2")
+    with pytest.raises(CofineError, match="cannot read adapter_model.safetensors"):
+        train(tiny_cfg(datasets, "lora.top_layers=1", f"init_adapter={tmp_path}"), tmp_path / "bad3")

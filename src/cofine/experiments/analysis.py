@@ -229,6 +229,27 @@ def build_tables(agg: dict, coverage: float, table2_levels: Sequence[float], mai
     return tables
 
 
+def paired_differences(
+    score_dirs_a: Sequence[Path], score_dirs_b: Sequence[Path], coverage: float, n_boot: int = 1000, seed: int = 0
+) -> dict[str, dict]:
+    """B − A of Table 1's metrics at 1−α = ``coverage`` with a paired 95 % bootstrap interval over seeds,
+    calibration and validation scenarios (``cofine.conformal.bootstrap``); seed s of A pairs with seed s of B."""
+    from cofine.conformal.bootstrap import ModelScores, paired_difference_ci
+
+    def load(d: Path) -> tuple[ModelScores, list[np.ndarray], list[np.ndarray]]:
+        _, cal_p, cal_a, _ = _arrays(d / "cal.jsonl")
+        _, val_p, val_a, _ = _arrays(d / "val.jsonl")
+        return ModelScores(cal_p, val_p), cal_a, val_a
+
+    a = [load(d) for d in score_dirs_a]
+    b = [load(d) for d in score_dirs_b]
+    cal_a, val_a = a[0][1], a[0][2]
+    ci = paired_difference_ci(
+        [m for m, _, _ in a], [m for m, _, _ in b], cal_a, val_a, round(1.0 - coverage, 10), n_boot=n_boot, seed=seed
+    )
+    return {k: v.to_dict() for k, v in ci.items()}
+
+
 def read_log(path: Path) -> list[dict]:
     """A training run's log.jsonl (one JSON object per line); missing file -> []."""
     if not path.is_file():

@@ -110,6 +110,17 @@ def analyse(cfg: ExperimentConfig, out: Path) -> tuple[dict, dict, dict]:
         groups.setdefault(g, []).append(n)
     agg = analysis.aggregate(models, groups, e.spread)
     tables = analysis.build_tables(agg, e.coverage, e.table2_coverages, cfg.methods.main_lambda)
+    main = f"cofine-l{cfg.methods.main_lambda:g}"
+    if "ua" in groups and main in groups:  # Table 1's CoFine − UA with a paired 95 % bootstrap interval
+        pairs = sorted(zip(groups["ua"], groups[main], strict=False))
+        tables["table1"]["differences"] = {
+            "a": "ua",
+            "b": main,
+            "seeds": len(pairs),
+            "ci": analysis.paired_differences(
+                [out / "scores" / u for u, _ in pairs], [out / "scores" / c for _, c in pairs], e.coverage
+            ),
+        }
     return models, agg, tables
 
 

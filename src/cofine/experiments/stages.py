@@ -37,7 +37,9 @@ RESERVED_TRAIN_KEYS = {
     "conformal.alpha": "eval.coverage",
     "progress": "runtime.progress",
     "threads": "runtime.threads",
+    "prefix_cache": "(the experiment's own prefix-cache/ folder)",
 }
+PREFIX_DIR = "prefix-cache"  # frozen-prefix activations shared by every sub-run (lora.top_layers)
 
 
 def _yaml_value(v: Any) -> str:
@@ -76,6 +78,7 @@ def train_overrides(spec: dict, data_dir: Path, runtime: dict) -> list[str]:
         "conformal.alpha": spec["alpha"],
         "progress": bool(runtime.get("progress", True)),
         "threads": runtime.get("threads"),
+        "prefix_cache": str(data_dir.parent / PREFIX_DIR),
     }
     if spec["lambda"] is not None:
         own["method.lambda"] = spec["lambda"]
@@ -245,7 +248,14 @@ class RealStages:
         s = sr.spec
         adapter = str(out / s["adapter"]) if s["adapter"] else None
         loaded = load_model(s["model"], adapter=adapter, device=self.runtime["device"], dtype=s["dtype"])
-        scorer = Scorer(loaded, batch_size=self.runtime["batch_size"], progress=self.runtime["progress"])
+        split = self._prefix_split(loaded)
+        scorer = Scorer(
+            loaded,
+            batch_size=self.runtime["batch_size"],
+            progress=self.runtime["progress"],
+            prefix_split=split,
+            prefix_dir=str(out / PREFIX_DIR) if split else None,
+        )
         done = {}
         for split in s["splits"]:
             path = out / "scores" / sr.name / f"{split}.jsonl"
@@ -275,6 +285,17 @@ class RealStages:
             write_scores(path, header, recs, overwrite=True)
             done[split] = str(path.relative_to(out))
         return {"model": loaded.identity, "adapter": loaded.adapter_identity, "files": done}
+
+
+    def _prefix_split(self, loaded) -> int:
+        """N of the shared prefix cache: the lowest layer a fine-tuned adapter changes; for the pre-trained
+        model the N the experiment's training uses (so every model reuses its cal/val/ood activations)."""
+        from cofine.scoring.prefix import split_of
+
+        if loaded.adapter_identity is not None:
+            layers = loaded.meta.get("adapted_layers")
+            return min(layers) if layers else 0
+        return split_of(loaded.model, flatten(self.cfg.train).get("lora.top_layers"))
 
 
 def _read_json(path: Path) -> dict:

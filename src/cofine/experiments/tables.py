@@ -140,4 +140,25 @@ def render_table(name: str, table: dict, cov: float, n_val: int | None = None) -
         body = method_table(rows)
     where = f" {n_val} scenarios." if n_val else ""
     full = f" {FULL_SETS_NOTE}." if any(r.get("full_sets") for r in rows) else ""
-    return f"**{title}.** {cap}{where}\n\n{body}\n\n_{spread_note(rows)}.{full}_\n"
+    diffs = f"\n{differences_line(table['differences'])}\n" if table.get("differences") else ""
+    return f"**{title}.** {cap}{where}\n\n{body}\n\n_{spread_note(rows)}.{full}_\n{diffs}"
+
+
+DIFF_LABELS = (("set_size", "set size", 1.0, ""), ("help_rate", "help rate", 100.0, " pts"),
+               ("verification_rate", "verification rate", 100.0, " pts"), ("coverage", "coverage", 100.0, " pts"))
+
+
+def differences_line(d: dict) -> str:
+    """'CoFine − UA (paired 95 % bootstrap CI ...): set size −0.031 [−0.052, −0.010], ...' for Table 1."""
+    parts = []
+    for key, label, scale, unit in DIFF_LABELS:
+        c = d["ci"].get(key)
+        if c is None:
+            continue
+        sign = "" if c["lo"] <= 0 <= c["hi"] else " (excludes 0)"
+        parts.append(f"{label} {c['diff'] * scale:+.3f}{unit} [{c['lo'] * scale:+.3f}, {c['hi'] * scale:+.3f}]{sign}")
+    level = next(iter(d["ci"].values()))
+    return (
+        f"_{d['b']} − {d['a']}, paired {level['level']:.0%} bootstrap interval over {d['seeds']} seed pair(s), "
+        f"calibration and validation scenarios ({level['n_boot']} replicates): {'; '.join(parts)}._"
+    )

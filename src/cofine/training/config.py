@@ -92,11 +92,14 @@ class TrainConfig:
     progress: bool = True  # tqdm bar (not part of the run's identity)
     threads: int | None = None  # torch CPU threads; None = torch's default (1 is best on a busy shared CPU)
     prefix_cache: str | None = None  # folder for the frozen-prefix activations (lora.top_layers); None = RAM only
+    # start from this adapter (a finished run's adapter/ folder, same base model and LoRA layout) instead
+    # of a fresh LoRA: the shared cross-entropy warm start the experiment sweep forks UA and CoFine from
+    init_adapter: str | None = None
 
 
 # keys that may differ between a run and its --resume: display, CPU threads, the device, and the dataset
 # paths (the data's identity is its sha256, checked separately in meta.json), so a moved folder resumes
-VOLATILE_KEYS = ("progress", "threads", "model.device", "data.train", "data.cal", "prefix_cache")
+VOLATILE_KEYS = ("progress", "threads", "model.device", "data.train", "data.cal", "prefix_cache", "init_adapter")
 SCHEDULES = ("constant", "cosine")
 
 

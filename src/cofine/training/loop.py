@@ -34,6 +34,7 @@ from cofine.training.lora import (
     OptionHead,
     add_lora,
     autocast,
+    load_init_adapter,
     load_trainable_state,
     lr_factor,
     trainable_state,
@@ -226,6 +227,8 @@ def _setup(cfg: TrainConfig, run_dir: Path, resume: bool, overwrite: bool, accel
     model = add_lora(
         loaded.model, cfg.lora.r, cfg.lora.alpha, cfg.lora.dropout, cfg.lora.targets, cfg.optim.seed, layers
     )
+    if cfg.init_adapter:
+        load_init_adapter(model, cfg.init_adapter, loaded.identity, layers)
     loaded = dataclasses.replace(loaded, model=model)
     pairs = build_pairs(train_records, cfg.data.style, _encode(loaded))
     phases = make_phases(cfg.curriculum)
@@ -387,6 +390,11 @@ def _data_meta(cfg: TrainConfig) -> dict[str, str]:
         if path is None or not Path(path).is_file():
             raise CofineError(f"data.{k} dataset {path} does not exist; pass the dataset the run was trained on")
         out[f"{k}_sha256"] = sha256_file(path)
+    if cfg.init_adapter:  # the warm start's identity is its weights, not its path
+        weights = Path(cfg.init_adapter) / "adapter_model.safetensors"
+        if not weights.is_file():
+            raise CofineError(f"init_adapter {cfg.init_adapter} has no adapter_model.safetensors; pass a finished run's adapter/")
+        out["init_adapter_sha256"] = sha256_file(weights)
     return out
 
 

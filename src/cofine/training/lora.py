@@ -54,6 +54,40 @@ def add_lora(
     return peft_model
 
 
+def load_init_adapter(model: nn.Module, adapter: str, base_identity: str, adapted_layers: list[int] | None) -> None:
+    """Copy a saved adapter's LoRA weights into ``model`` (a warm start); refuses another base model,
+    another set of adapted layers or another LoRA layout, naming the adapter and the fix."""
+    import json
+    from pathlib import Path
+
+    from peft import set_peft_model_state_dict
+    from safetensors.torch import load_file
+
+    path = Path(adapter)
+    weights, meta_path = path / "adapter_model.safetensors", path / "cofine_adapter.json"
+    fix = "pass the adapter/ folder of a finished `cofine train` run with the same model and lora.* keys"
+    try:
+        meta = json.loads(meta_path.read_text(encoding="utf-8"))
+        state = load_file(str(weights))
+    except (OSError, ValueError) as e:
+        raise CofineError(f"init_adapter {adapter}: cannot read {weights.name} / {meta_path.name} ({e}); {fix}") from None
+    if meta.get("base_model") != base_identity or meta.get("adapted_layers") != adapted_layers:
+        raise CofineError(
+            f"init_adapter {adapter} was trained for {meta.get('base_model')} on layers {meta.get('adapted_layers')}, "
+            f"not {base_identity} on layers {adapted_layers}; {fix}"
+        )
+    own = {n for n, p in model.named_parameters() if p.requires_grad}
+    try:
+        result = set_peft_model_state_dict(model, state)
+    except RuntimeError:  # shape mismatch: another rank
+        raise CofineError(f"init_adapter {adapter} has another LoRA layout (r, targets) than this run; {fix}") from None
+    missing = [k for k in result.missing_keys if k in own]
+    if missing or result.unexpected_keys or len(state) != len(own):
+        raise CofineError(f"init_adapter {adapter} has another LoRA layout (r, targets) than this run; {fix}")
+    for p in trainable_parameters(model):
+        p.data = p.data.float()
+
+
 def trainable_parameters(model: nn.Module) -> list[nn.Parameter]:
     return [p for p in model.parameters() if p.requires_grad]
 
