@@ -106,12 +106,23 @@ def test_table1_has_the_paired_bootstrap_difference(smoke):
     assert "paired 95% bootstrap interval over 3 seed pair(s)" in (smoke[0] / "REPORT.md").read_text()
 
 
-def test_top_layers_sweep_shares_one_prefix_cache(tmp_path):
-    """train.lora.top_layers=1: training and every scoring sub-run reuse out/prefix-cache (one setup)."""
+def test_top_layers_sweep_shares_one_prefix_cache_and_forks_from_a_warm_start(tmp_path):
+    """train.lora.top_layers=1: training and every scoring sub-run reuse out/prefix-cache (one setup);
+    warm_start: UA and CoFine of a seed both start from that seed's cross-entropy run."""
+    from cofine.io import sha256_file
+
     out = tmp_path / "run"
     args = ["experiment", "smoke", "--out", str(out), "runtime.progress=false", "methods.seeds=[0]",
-            "methods.cofine_lambdas=[0.1]", "methods.ui=false", "train.lora.top_layers=1"]
+            "methods.cofine_lambdas=[0.1]", "methods.ui=false", "train.lora.top_layers=1",
+            "warm_start.enabled=true", "warm_start.train.optim.epochs=3"]
     assert main(args) == 0
+    res = json.loads((out / "results.json").read_text())
+    assert "train/warm-s0" in res["run"]["subruns"] and "warm-s0" not in res["models"]
+    warm = sha256_file(out / "runs" / "warm-s0" / "adapter" / "adapter_model.safetensors")
+    for name in ("ua-l0-s0", "cofine-l0.1-s0"):
+        assert json.loads((out / "runs" / name / "meta.json").read_text())["init_adapter_sha256"] == warm
+    assert len(json.loads((out / "runs" / "warm-s0" / "log.jsonl").read_text().splitlines()[-1:][0])) and len(
+        (out / "runs" / "warm-s0" / "log.jsonl").read_text().splitlines()) == 3
     (setup,) = (out / "prefix-cache").iterdir()  # one base model, one split: every sub-run shares it
     assert "split=1" in (setup / "MANIFEST.json").read_text()
     assert list(setup.glob("chunk-*.pt"))

@@ -73,6 +73,17 @@ class RuntimeSection:
 
 
 @dataclass
+class WarmStartSection:
+    """One cross-entropy (UA) run per seed from which every method of that seed branches with equal steps
+    (issue 10; one reading of Appendix B's "introduce the CP loss in phases"): the CPU budget is spent on
+    learning the scenes once per seed instead of once per model. Off = every model starts from the base
+    (the paper). ``train`` overrides ``TrainConfig`` for the warm-start runs, on top of the top-level ``train``."""
+
+    enabled: bool = False
+    train: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
 class ExperimentConfig:
     """The whole sweep of §4; ``train`` holds overrides of ``cofine.training.TrainConfig`` for every run."""
 
@@ -85,6 +96,7 @@ class ExperimentConfig:
     methods: MethodsSection = field(default_factory=MethodsSection)
     eval: EvalSection = field(default_factory=EvalSection)
     train: dict[str, Any] = field(default_factory=dict)
+    warm_start: WarmStartSection = field(default_factory=WarmStartSection)
     runtime: RuntimeSection = field(default_factory=RuntimeSection)
 
 

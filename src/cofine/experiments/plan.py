@@ -51,6 +51,11 @@ def model_name(method: str, lam: float | None, seed: int | None) -> str:
     return f"{method}{lam_part}-s{seed}"
 
 
+def warm_name(seed: int) -> str:
+    """The shared cross-entropy warm start of one seed (``warm_start.enabled``)."""
+    return f"warm-s{seed}"
+
+
 def group_name(method: str, lam: float | None) -> str:
     """Models of one group differ only in their seed: ``pretrained``, ``ua``, ``ui``, ``cofine-l0.1``."""
     if method in ("pretrained", "ua", "ui"):
@@ -142,24 +147,29 @@ def plan_subruns(
             )
         )
     alpha = round(1.0 - cfg.eval.coverage, 10)
-    for tm in trained_models(cfg):
-        tspec = {
-            **base,
-            "method": tm["method"],
-            "lambda": tm["lambda"],
-            "seed": tm["seed"],
-            "alpha": alpha,
-            "cal": cal_for_training,
-            "train": cfg.train,
-        }
-        meta = {k: tm[k] for k in ("method", "lambda", "seed", "group")}
+    train_deps = ("data/train", f"data/{cal_for_training}")
+
+    def estimate(tspec: dict) -> float:
         steps, recal = train_steps(tspec) if train_steps else (100, 1)
         # + δ on M_cal with the current model (Alg. 2 lines 2 and 5), once per K epochs
         # (+1: the final δ of the trained model)
-        est = (
-            steps * sp["train_step_s"] + (recal + 1) * STEPS_PER_SCENARIO * n_cal_train * sp["score_prompt_s"]
-        )
-        subs.append(SubRun("train", tm["name"], tspec, ("data/train", f"data/{cal_for_training}"), est, meta))
+        return steps * sp["train_step_s"] + (recal + 1) * STEPS_PER_SCENARIO * n_cal_train * sp["score_prompt_s"]
+
+    common = {**base, "alpha": alpha, "cal": cal_for_training, "train": cfg.train}
+    warm = cfg.warm_start.enabled
+    if warm:  # one cross-entropy warm start per seed; every model of that seed forks from it
+        for seed in sorted({tm["seed"] for tm in trained_models(cfg)}):
+            wspec = {**common, "method": "ua", "lambda": 0.0, "seed": seed, "train_extra": cfg.warm_start.train}
+            meta = {"method": "warm", "lambda": 0.0, "seed": seed, "group": "warm"}
+            subs.append(SubRun("train", warm_name(seed), wspec, train_deps, estimate(wspec), meta))
+    for tm in trained_models(cfg):
+        tspec = {**common, "method": tm["method"], "lambda": tm["lambda"], "seed": tm["seed"]}
+        deps = train_deps
+        if warm:
+            tspec["init"] = f"runs/{warm_name(tm['seed'])}/adapter"
+            deps = (*train_deps, f"train/{warm_name(tm['seed'])}")
+        meta = {k: tm[k] for k in ("method", "lambda", "seed", "group")}
+        subs.append(SubRun("train", tm["name"], tspec, deps, estimate(tspec), meta))
         sspec = {**base, "adapter": f"runs/{tm['name']}/adapter", "splits": splits}
         subs.append(SubRun("score", tm["name"], sspec, (f"train/{tm['name']}", *data_keys), score_s, meta))
     return subs

@@ -38,6 +38,7 @@ RESERVED_TRAIN_KEYS = {
     "progress": "runtime.progress",
     "threads": "runtime.threads",
     "prefix_cache": "(the experiment's own prefix-cache/ folder)",
+    "init_adapter": "warm_start.enabled",
 }
 PREFIX_DIR = "prefix-cache"  # frozen-prefix activations shared by every sub-run (lora.top_layers)
 
@@ -60,7 +61,7 @@ def flatten(d: dict, prefix: str = "") -> dict[str, Any]:
 
 def train_overrides(spec: dict, data_dir: Path, runtime: dict) -> list[str]:
     """Dotted overrides of ``TrainConfig`` for one training sub-run (experiment's ``train`` + its own keys)."""
-    user = flatten(spec["train"])
+    user = {**flatten(spec["train"]), **flatten(spec.get("train_extra") or {})}
     for key in user:
         if key in RESERVED_TRAIN_KEYS:
             raise CofineError(
@@ -80,6 +81,8 @@ def train_overrides(spec: dict, data_dir: Path, runtime: dict) -> list[str]:
         "threads": runtime.get("threads"),
         "prefix_cache": str(data_dir.parent / PREFIX_DIR),
     }
+    if spec.get("init"):  # fork from this seed's warm start (warm_start.enabled)
+        own["init_adapter"] = str(data_dir.parent / spec["init"])
     if spec["lambda"] is not None:
         own["method.lambda"] = spec["lambda"]
     return [f"{k}={_yaml_value(v)}" for k, v in {**user, **own}.items()]
