@@ -118,6 +118,7 @@ def test_top_layers_sweep_shares_one_prefix_cache_and_forks_from_a_warm_start(tm
     assert main(args) == 0
     res = json.loads((out / "results.json").read_text())
     assert "train/warm-s0" in res["run"]["subruns"] and "warm-s0" not in res["models"]
+    assert "data/prefix-train" in res["run"]["subruns"]  # h_N of the training prompts once, before training
     warm = sha256_file(out / "runs" / "warm-s0" / "adapter" / "adapter_model.safetensors")
     for name in ("ua-l0-s0", "cofine-l0.1-s0"):
         assert json.loads((out / "runs" / name / "meta.json").read_text())["init_adapter_sha256"] == warm

@@ -51,6 +51,14 @@ def model_name(method: str, lam: float | None, seed: int | None) -> str:
     return f"{method}{lam_part}-s{seed}"
 
 
+def _dotted(d: dict, key: str):
+    """``d["a"]["b"]`` for ``"a.b"`` (or a key given dotted at the top), None when absent."""
+    if key in d:
+        return d[key]
+    head, _, rest = key.partition(".")
+    return _dotted(d[head], rest) if rest and isinstance(d.get(head), dict) else None
+
+
 def warm_name(seed: int) -> str:
     """The shared cross-entropy warm start of one seed (``warm_start.enabled``)."""
     return f"warm-s{seed}"
@@ -147,7 +155,13 @@ def plan_subruns(
             )
         )
     alpha = round(1.0 - cfg.eval.coverage, 10)
-    train_deps = ("data/train", f"data/{cal_for_training}")
+    train_deps: tuple[str, ...] = ("data/train", f"data/{cal_for_training}")
+    top_layers = _dotted(cfg.train, "lora.top_layers")
+    if top_layers is not None:  # h_N of every training prompt once, before any training run needs it
+        spec = {**base, "prefix_of": "train", "top_layers": top_layers}
+        n_train = STEPS_PER_SCENARIO * cfg.data.n_train
+        subs.append(SubRun("data", "prefix-train", spec, ("data/train",), n_train * sp["score_prompt_s"]))
+        train_deps = (*train_deps, "data/prefix-train")
 
     def estimate(tspec: dict) -> float:
         steps, recal = train_steps(tspec) if train_steps else (100, 1)

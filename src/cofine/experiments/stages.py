@@ -215,6 +215,8 @@ class RealStages:
         from cofine.envs import generate_dataset
 
         s = sr.spec
+        if "prefix_of" in s:
+            return self._prefix(s, out)
         if "subset_of" in s:  # the first n scenarios of another split (families are interleaved)
             src = read_jsonl(out / "data" / f"{s['subset_of']}.jsonl")[: s["n"]]
             path = out / "data" / f"{sr.name}.jsonl"
@@ -289,6 +291,26 @@ class RealStages:
             done[split] = str(path.relative_to(out))
         return {"model": loaded.identity, "adapter": loaded.adapter_identity, "files": done}
 
+
+    def _prefix(self, s: dict, out: Path) -> dict:
+        """Fill out/prefix-cache with h_N of every prompt of a split (the frozen layers, once)."""
+        from cofine.prompts import scenario_prompts
+        from cofine.scoring import encode_prompts, load_model
+        from cofine.scoring.prefix import PrefixCache, prefix_setup, split_of
+        from cofine.training.lora import autocast
+
+        loaded = load_model(s["model"], device=self.runtime["device"], dtype=s["dtype"])
+        split = split_of(loaded.model, s["top_layers"])
+        records = read_jsonl(out / "data" / f"{s['prefix_of']}.jsonl")
+        prompts = [p for r in records for p in scenario_prompts(r, s["style"])]
+        seqs = encode_prompts(loaded.tokenizer, prompts, loaded.answer_prefix)
+        hidden = int(loaded.model.config.hidden_size)
+        setup = prefix_setup(loaded.identity, loaded.dtype_name, split, loaded.answer_prefix, hidden)
+        cache = PrefixCache(setup, out / PREFIX_DIR)
+        pad = loaded.tokenizer.pad_token_id or 0
+        cache.rows(loaded.model, seqs, split, device=loaded.device, batch_size=self.runtime["batch_size"],
+                   pad_id=pad, autocast=lambda: autocast(loaded.device, loaded.dtype))
+        return {"prompts": len(seqs), "split": split, "cache": PREFIX_DIR}
 
     def _prefix_split(self, loaded) -> int:
         """N of the shared prefix cache: the lowest layer a fine-tuned adapter changes; for the pre-trained
