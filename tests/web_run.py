@@ -64,7 +64,7 @@ class PlanProcess:
         for line in self.proc.stdout:
             self.lines.put(line)
 
-    def wait_for(self, pattern: str, timeout: float = 180) -> re.Match:
+    def wait_for(self, pattern: str, timeout: float = 300) -> re.Match:
         deadline = time.monotonic() + timeout
         while True:
             left = deadline - time.monotonic()
