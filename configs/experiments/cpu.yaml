@@ -1,28 +1,22 @@
 # cofine experiment cpu
 #
 # All four tables of §4 with the embedded Gemma 3 270M at the largest scale that fits in <= 120 min on
-# a 2-core CPU. Costs measured here on 2026-12-12 (idle, compact prompts ~160 tokens, two sub-runs at a
-# time with one torch thread each, runtime.parallel: 2): in the quick preset a training run of 120 steps
-# took 6.5-6.8 min and scoring 1,580 prompts 3.0-3.3 min per model; the same sub-runs one at a time with
-# 2 threads took about as long each, so two at a time nearly doubles throughput (quick: 12.8 vs 20.7 min).
-# Budget (process minutes, then / ~1.8 for two at a time):
-#   training: 11 runs (UA, UI, CoFine λ=0.1 x 3 seeds; λ=0.3, 0.5 x 1 seed) x (240 steps ≈ 9.5 min
-#             + 3 δ on 30 M_cal scenarios ≈ 1.3 min + load) ≈ 11 x 11 min ≈ 121 min
-#   scoring: 12 models x (100 cal + 100 val scenarios x ~8.5 steps + 80 OOD x ~5.6 ≈ 2,150 prompts
-#            ≈ 3.6 min) ≈ 43 min
-#   ≈ 164 process minutes ≈ 90 min wall clock (`cofine experiment cpu --plan` prints the estimate).
-# Why these sizes: the 11 trained models are the paper's (3 seeds for the Table 1/2/4 methods; the λ
-# ablation of Table 3 with one seed, methods.ablation_seeds), so the 120 min go first to them; 80 OOD
-# scenarios as in the paper; eval sets of 100 scenarios (coverage in steps of 1%); 240 steps = 960
-# training examples per run (the run of 2026-12-12 with 160 steps, one sub-run at a time, took 128 min).
-# lr 2e-4 instead of the paper's 5e-5: with so few steps it reached 60.3% top-1 per step in 200 steps vs
-# 56.8% at 5e-5 (the quick preset's data, UA; set size 4.665 vs 4.648 at 1−α = 0.95).
-# Measured end to end on 2026-12-12, idle: 104 min 12 s wall clock (195 min summed over 28 sub-runs;
-# training 11.1-13.5 min per run, scoring 3.8-5.2 min per model).
-# On a machine shared with other jobs add runtime.parallel=1 runtime.threads=1 and expect it to take longer.
+# a 2-core CPU (two sub-runs at a time, one torch thread each). CPU recipe of issue 10 (docs/training.md
+# "CPU recipe", each lever measured there; the paper preset keeps Appendix B):
+#   - prompt style `focus` (the mission's objects and the cell in front first);
+#   - LoRA (r 16, α 128) on all seven linear layers of the top 4 of the 18 decoder layers only: the 14
+#     frozen layers below run once per prompt (data/prefix-train, the pre-trained scoring) and every
+#     training step and every later scoring runs the top 4 layers on the cached activations;
+#   - batch 8, lr 3e-4 with a 20-step warm-up and cosine decay, all families mixed (curriculum off);
+#   - warm_start: one cross-entropy (UA) run per seed, 600 steps x 8 = 4,800 examples, from which UA,
+#     UI and every CoFine λ of that seed branch with equal steps (100 x 8 = 800 examples each, δ at
+#     epochs 1 and 2 + the final δ on 30 M_cal scenarios). The CPU budget goes to learning the scenes
+#     once per seed instead of once per model; the paper preset trains every model from the base.
+# Before issue 10 this preset trained each of the 11 models for 240 steps x 4 = 960 examples from the
+# base with attention LoRA in every layer (104 min) and every model learned only the action prior.
 name: cpu
 model: embedded
-style: compact
+style: focus
 data:
   seed: 0
   n_train: 400
@@ -42,16 +36,27 @@ eval:
   coverage: 0.95
   table2_coverages: [0.85, 0.90, 0.96]
 train:
+  lora:
+    top_layers: 4
+    targets: [q_proj, k_proj, v_proj, o_proj, gate_proj, up_proj, down_proj]
   optim:
-    lr: 2.0e-04
-    batch_size: 4
-    epochs: 8
-    steps_per_epoch: 30
+    lr: 3.0e-04
+    batch_size: 8
+    epochs: 2
+    steps_per_epoch: 50
+    schedule: cosine
+    warmup_steps: 20
   conformal:
-    K: 4  # δ at epochs 1 and 5, + the final δ
-  curriculum:
-    start_epochs: [1, 3, 5, 7]
-    retain: [100, 100, 500, 1000]
+    K: 1  # δ at epochs 1 and 2, + the final δ
+  curriculum: null
+warm_start:
+  enabled: true
+  train:
+    optim:
+      epochs: 8
+      steps_per_epoch: 75
+    conformal:
+      K: 8  # δ at epoch 1, + the final δ
 runtime:
   score_batch_size: 16
   parallel: 2  # two sub-runs at a time, one torch thread each: keeps both cores busy
