@@ -33,8 +33,12 @@ def test_presets_keep_the_papers_protocol():
     assert (d.n_train, d.n_cal, d.n_val, d.n_ood) == (4000, 400, 400, 80)
     assert paper.methods.seeds == [0, 1, 2] and paper.methods.cofine_lambdas == [0.1, 0.3, 0.5]
     assert paper.eval.coverage == 0.95 and paper.eval.table2_coverages == [0.85, 0.90, 0.96]
-    for name in ("quick", "cpu"):
-        assert load_experiment_config(name).style == "compact"
+    assert paper.style == "paper" and not paper.warm_start.enabled  # Appendix A prompt, models from the base
+    assert "lora" not in paper.train and paper.train["optim"]["lr"] == 5e-5
+    for name in ("quick", "cpu"):  # the issue-10 CPU recipe
+        cfg = load_experiment_config(name)
+        assert cfg.style == "focus" and cfg.train["lora"]["top_layers"] == 4
+    assert load_experiment_config("cpu").warm_start.enabled
     assert load_experiment_config("smoke").model == "tiny"
 
 

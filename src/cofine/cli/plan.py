@@ -78,20 +78,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def _scenarios(args: argparse.Namespace) -> list[tuple[str, int]]:
     """The (env_id, seed) pairs to run; sets ``args.scenario_ids`` (dataset record ids by pair)."""
     args.scenario_ids = {}
-    if args.n is not None and args.n < 1:
-        raise CofineError(f"--n {args.n} must be at least 1")
     if args.dataset:
-        from cofine.io import read_jsonl
+        from cofine.envs.dataset_file import read_dataset
 
-        recs = read_jsonl(args.dataset)
-        if not recs:
-            raise CofineError(
-                f"dataset {args.dataset} has no scenarios; generate one with `cofine data generate`"
-            )
-        try:
-            scen = [(str(r["env_id"]), int(r["seed"])) for r in recs]
-        except (KeyError, TypeError, ValueError):
-            raise CofineError(f"dataset {args.dataset} lacks env_id/seed fields; regenerate it") from None
+        recs = read_dataset(args.dataset)  # validated: env_id, seed, unique ids, ...
+        scen = [(str(r["env_id"]), int(r["seed"])) for r in recs]
         args.scenario_ids = {pair: str(r["id"]) for pair, r in zip(scen, recs, strict=True) if "id" in r}
         return scen[: args.n] if args.n else scen
     from cofine.envs import env_id
@@ -156,9 +147,9 @@ def run(args: argparse.Namespace) -> int:
     cal, rec = read_calibration(args.calibration)
     style = args.style or rec.get("prompt_style") or "paper"
     check_style(style)
-    out = Path(args.out) if args.out else None
-    if out is not None and out.exists() and not args.overwrite:
-        raise CofineError(f"{out} already exists; pass --overwrite to replace it or choose another --out")
+    from cofine.cli.plan_checks import check_plan_args
+
+    out = check_plan_args(args)  # --seed/--n bounds, --gif/--out not folders, --out locked
     scenarios = _scenarios(args)
     from cofine.webhelp.session import HelpSession
 

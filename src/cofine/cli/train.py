@@ -82,16 +82,12 @@ def flag_overrides(args: argparse.Namespace) -> list[str]:
 
 def run(args: argparse.Namespace) -> int:
     from cofine.conformal import read_calibration
-    from cofine.envs.dataset_file import read_dataset
     from cofine.training import load_train_config, train
 
     if args.resume and args.overwrite:
         raise CofineError("--resume and --overwrite exclude each other; pick one")
     config, overrides = split_items(args.items)
     cfg = load_train_config(config, flag_overrides(args) + overrides)
-    for path in (cfg.data.train, cfg.data.cal):
-        if path is not None:
-            read_dataset(path)  # the one dataset reader's checks, before the model is loaded
     run_dir = train(cfg, Path(args.out), resume=args.resume, overwrite=args.overwrite)
     from accelerate import PartialState
 

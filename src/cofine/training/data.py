@@ -17,7 +17,6 @@ import torch
 
 from cofine.actions import NUM_ACTIONS
 from cofine.errors import CofineError
-from cofine.io import read_jsonl
 
 
 def check_records(records: Sequence[dict], source: str) -> None:
@@ -41,7 +40,9 @@ def load_records(path: str | Path | None, key: str) -> list[dict]:
     """Read and check a scenario dataset named by config key ``key`` (data.train / data.cal)."""
     if path is None:
         raise CofineError(f"no {key} dataset given; pass --{key.split('.')[-1]} FILE.jsonl or set {key}")
-    records = read_jsonl(path)
+    from cofine.envs.dataset_file import read_dataset
+
+    records = read_dataset(path)
     check_records(records, str(path))
     return records
 

@@ -215,6 +215,8 @@ def _setup(cfg: TrainConfig, run_dir: Path, resume: bool, overwrite: bool, accel
 
     train_records = load_records(cfg.data.train, "data.train")
     cal_records = load_records(cfg.data.cal, "data.cal")
+    if accel.is_main_process:  # k > D at this α: δ = 0, full sets, the CP term is always on
+        ckpt.warn_small_cal(len(cal_records), cfg.conformal.alpha, str(cfg.data.cal))
     check_style(cfg.data.style)
     b_global, world = cfg.optim.batch_size, accel.num_processes
     if b_global % world:
