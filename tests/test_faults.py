@@ -185,7 +185,7 @@ def test_read_only_train_out(tmp_path, capsys, monkeypatch):
 
     monkeypatch.setattr(os, "mkdir", mkdir)
     argv = ["train", "--train", str(data["train"]), "--cal", str(data["cal"]), "--model", "tiny", "--dtype",
-            "fp32", "--epochs", "1", "--steps-per-epoch", "1", "--no-progress", "--out", str(ro / "run")]  # fmt: skip
+            "fp32", "--epochs", "1", "--steps-per-epoch", "1", "--alpha", "0.25", "--no-progress", "--out", str(ro / "run")]  # fmt: skip
     one_line_error(capsys, argv, "Read-only file system", "writable --out")
     assert not ro.exists()
 

@@ -178,3 +178,11 @@ def test_cofine_plan_bad_input(tmp_path, capsys, make_calib):
         assert main(["plan", *extra]) == 2, extra
         err = capsys.readouterr().err
         assert err.startswith("cofine: error:") and match in err, (extra, err)
+
+
+def test_plan_dataset_listing_a_scenario_twice_is_refused(tmp_path, capsys, make_calib):
+    dataset = tmp_path / "dup.jsonl"
+    dataset.write_text("".join(json.dumps({"id": f"x{i}", "env_id": GOTO, "seed": 5}) + "\n" for i in range(2)))
+    argv = ["plan", "--calibration", str(make_calib(10)), "--model", "tiny", "--oracle", "--dataset", str(dataset)]
+    assert main(argv) == 2
+    assert f"lists scenario ('{GOTO}', 5) twice" in capsys.readouterr().err

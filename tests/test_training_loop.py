@@ -131,7 +131,7 @@ def test_bad_dataset_fails_before_touching_disk(datasets, tmp_path):
     recs[1]["actions"][0] = 7
     bad = tmp_path / "bad.jsonl"
     write_jsonl(bad, recs)
-    with pytest.raises(CofineError, match=f"{bad}: scenario {recs[1]['id']} has action 7 at step 0"):
+    with pytest.raises(CofineError, match=f"{bad}:2 has action 7 outside 0..5"):
         train(tiny_cfg(datasets, f"data.train={bad}"), tmp_path / "run")
     assert not (tmp_path / "run").exists()
     only_goto = tmp_path / "goto.jsonl"

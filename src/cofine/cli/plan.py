@@ -78,11 +78,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def _scenarios(args: argparse.Namespace) -> list[tuple[str, int]]:
     """The (env_id, seed) pairs to run; sets ``args.scenario_ids`` (dataset record ids by pair)."""
     args.scenario_ids = {}
-    if args.dataset:
-        from cofine.envs.dataset_file import read_dataset
+    if args.dataset:  # only env_id + seed are needed: a generated dataset or a hand-made scenario list
+        from cofine.io import read_jsonl
 
-        recs = read_dataset(args.dataset)  # validated: env_id, seed, unique ids, ...
-        scen = [(str(r["env_id"]), int(r["seed"])) for r in recs]
+        recs = read_jsonl(args.dataset)
+        if not recs:
+            raise CofineError(f"dataset {args.dataset} has no scenarios; generate one with `cofine data generate`")
+        try:
+            scen = [(str(r["env_id"]), int(r["seed"])) for r in recs]
+        except (KeyError, TypeError, ValueError):
+            raise CofineError(f"dataset {args.dataset} lacks env_id/seed fields; regenerate it") from None
+        if len(set(scen)) != len(scen):
+            dup = next(p for p in scen if scen.count(p) > 1)
+            raise CofineError(f"dataset {args.dataset} lists scenario {dup} twice; remove the repeated line")
         args.scenario_ids = {pair: str(r["id"]) for pair, r in zip(scen, recs, strict=True) if "id" in r}
         return scen[: args.n] if args.n else scen
     from cofine.envs import env_id
