@@ -203,7 +203,7 @@ def test_duplicated_records(tmp_path):
     d = tmp_path / "d.jsonl"
     lines = dataset_text(2).splitlines(keepends=True)
     d.write_text("".join([*lines, lines[0]]))
-    expect_error(read_dataset, d, "d.jsonl:3 repeats scenario id 'babyai-val-00000' of line 1")
+    expect_error(read_dataset, d, "d.jsonl:3 repeats scenario 'babyai-val-00000' of line 1")
     s = tmp_path / "s.jsonl"
     lines = scores_text(2).splitlines(keepends=True)
     s.write_text("".join([lines[0].replace('"n_scenarios": 2', '"n_scenarios": 3'), *lines[1:], lines[1]]))

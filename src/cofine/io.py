@@ -259,6 +259,16 @@ def iter_jsonl(
                 ) from None
 
 
+def check_unique_scenario(seen: dict[str, int], scenario_id: str, lineno: int, where: str, fix: str) -> None:
+    """Refuse a scenario id met before (``seen``: id → first line), which would silently double D."""
+    first = seen.setdefault(scenario_id, lineno)
+    if first != lineno:
+        raise CofineError(
+            f"{where} repeats scenario {scenario_id!r} of line {first}; each scenario must appear once "
+            f"(D would silently double), {fix}"
+        )
+
+
 def read_jsonl(path: str | Path, fix: str = "regenerate the file") -> list[dict]:
     """Read a JSON Lines file of objects, failing with the file and line number on malformed input."""
     path = Path(path)

@@ -16,7 +16,7 @@ import numpy as np
 
 from cofine.actions import NUM_ACTIONS
 from cofine.errors import CofineError
-from cofine.io import atomic_open, iter_jsonl, sha256_file
+from cofine.io import atomic_open, check_unique_scenario, iter_jsonl, sha256_file
 
 KIND = "cofine-scores"
 SCHEMA = 1
@@ -134,12 +134,7 @@ def read_scores(path: str | Path) -> tuple[dict, list[dict]]:
             header = _check_header(obj, where)
             continue
         rec = _check_record(obj, where)
-        first = seen.setdefault(rec["id"], lineno)
-        if first != lineno:
-            raise CofineError(
-                f"{where} repeats scenario {rec['id']!r} of line {first}; each scenario must appear once "
-                f"(D would silently double), {_FIX}"
-            )
+        check_unique_scenario(seen, rec["id"], lineno, where, _FIX)
         records.append(rec)
     if header is None:
         raise CofineError(f"scores file {path} is empty; {_FIX}")

@@ -16,7 +16,7 @@ from cofine.actions import NUM_ACTIONS
 from cofine.envs.levels import FAMILIES
 from cofine.envs.objects import DISTRIBUTIONS
 from cofine.errors import CofineError
-from cofine.io import iter_jsonl, read_json_object, sha256_file
+from cofine.io import check_unique_scenario, iter_jsonl, read_json_object, sha256_file
 
 SCHEMA = 1
 META_KIND = "cofine-dataset-meta"
@@ -106,12 +106,7 @@ def read_dataset(path: str | Path) -> list[dict]:
     for lineno, rec in iter_jsonl(path, FIX, what="dataset"):
         where = f"{path}:{lineno}"
         check_record(rec, where)
-        first = seen.setdefault(rec["id"], lineno)
-        if first != lineno:
-            raise CofineError(
-                f"{where} repeats scenario id {rec['id']!r} of line {first}; each scenario must appear once "
-                f"(D would silently double), {FIX}"
-            )
+        check_unique_scenario(seen, rec["id"], lineno, where, FIX)
         records.append(rec)
     if not records:
         raise CofineError(f"dataset {path} has no scenarios; generate one with `cofine data generate`")
