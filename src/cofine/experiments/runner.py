@@ -223,7 +223,9 @@ def _run_parallel(todo, out, execute, parallel, worker_init, prog, markers) -> N
     running: dict = {}
     error: BaseException | None = None
     ctx = multiprocessing.get_context("spawn")  # fork after torch's thread pools can hang the child
-    pool = ProcessPoolExecutor(max_workers=parallel, mp_context=ctx, initializer=worker_init)
+    # one sub-run per worker process: what a finished sub-run held (model, cached activations, the
+    # allocator's fragmented heap; 7.5 GB per worker seen in the cpu preset) goes back to the OS
+    pool = ProcessPoolExecutor(max_workers=parallel, mp_context=ctx, initializer=worker_init, max_tasks_per_child=1)
     try:
         with _sigterm_as_interrupt():
             while pending or running:
