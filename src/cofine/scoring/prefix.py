@@ -172,7 +172,7 @@ class PrefixCache:
 
     def _load_chunk(self, chunk: Path) -> None:
         try:
-            saved = torch.load(chunk, map_location="cpu", weights_only=True)
+            saved = torch.load(chunk, map_location="cpu", weights_only=True, mmap=True)  # shared page cache, no copy
             keys, rows, digest = saved["keys"], saved["rows"], saved["sha256"]
             if len(keys) != len(rows) or _digest(keys, rows) != digest:
                 raise ValueError("checksum mismatch")
