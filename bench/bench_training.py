@@ -71,7 +71,7 @@ def run_variant(args) -> dict:
         t0 = time.perf_counter()
         flat = [s for seqs, _ in data for s in seqs]
         cache = PrefixCache("bench")
-        cache.rows(model, flat, split, device=loaded.device, pad_id=pad, autocast=lambda: autocast(loaded.device, loaded.dtype))
+        cache.rows(model, flat, split, device=loaded.device, pad_id=pad)
         prefix_s = time.perf_counter() - t0
         rows = {tuple(s): cache.get(s) for s in flat}
     times, tokens = [], 0

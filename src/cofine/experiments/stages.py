@@ -296,20 +296,14 @@ class RealStages:
         """Fill out/prefix-cache with h_N of every prompt of a split (the frozen layers, once)."""
         from cofine.prompts import scenario_prompts
         from cofine.scoring import encode_prompts, load_model
-        from cofine.scoring.prefix import PrefixCache, prefix_setup, split_of
-        from cofine.training.lora import autocast
+        from cofine.scoring.prefix import prefix_rows, split_of
 
         loaded = load_model(s["model"], device=self.runtime["device"], dtype=s["dtype"])
         split = split_of(loaded.model, s["top_layers"])
         records = read_jsonl(out / "data" / f"{s['prefix_of']}.jsonl")
         prompts = [p for r in records for p in scenario_prompts(r, s["style"])]
         seqs = encode_prompts(loaded.tokenizer, prompts, loaded.answer_prefix)
-        hidden = int(loaded.model.config.hidden_size)
-        setup = prefix_setup(loaded.identity, loaded.dtype_name, split, loaded.answer_prefix, hidden)
-        cache = PrefixCache(setup, out / PREFIX_DIR)
-        pad = loaded.tokenizer.pad_token_id or 0
-        cache.rows(loaded.model, seqs, split, device=loaded.device, batch_size=self.runtime["batch_size"],
-                   pad_id=pad, autocast=lambda: autocast(loaded.device, loaded.dtype))
+        prefix_rows(loaded, seqs, split, out / PREFIX_DIR, self.runtime["batch_size"])
         return {"prompts": len(seqs), "split": split, "cache": PREFIX_DIR}
 
     def _prefix_split(self, loaded) -> int:

@@ -127,6 +127,21 @@ def prefix_setup(identity: str, dtype_name: str, split: int, answer_prefix: str,
     return f"{identity}|{dtype_name}|split={split}|prefix={answer_prefix!r}|hidden={hidden_size}"
 
 
+def open_prefix_cache(loaded, split: int, root: str | Path | None) -> PrefixCache:
+    """The cache of a ``LoadedModel``'s base at layer ``split`` (its identity, dtype, answer prefix, width)."""
+    hidden = int(loaded.model.config.hidden_size)
+    return PrefixCache(prefix_setup(loaded.identity, loaded.dtype_name, split, loaded.answer_prefix, hidden), root)
+
+
+def prefix_rows(
+    loaded, seqs: Sequence[Sequence[int]], split: int, root: str | Path | None, batch_size: int = 16
+) -> list[torch.Tensor]:
+    """h_N (T_i, H) of every token list for a ``LoadedModel``, from the cache under ``root`` or computed."""
+    pad = loaded.tokenizer.pad_token_id or 0
+    cache = open_prefix_cache(loaded, split, root)
+    return cache.rows(loaded.model, seqs, split, device=loaded.device, batch_size=batch_size, pad_id=pad)
+
+
 def tokens_key(ids: Sequence[int]) -> str:
     return hashlib.sha256(",".join(map(str, ids)).encode()).hexdigest()[:32]
 
@@ -205,7 +220,6 @@ class PrefixCache:
         batch_size: int = 16,
         max_tokens: int | None = 2048,
         pad_id: int = 0,
-        autocast=contextlib.nullcontext,
         flush: bool = True,
     ) -> list[torch.Tensor]:
         """h_N (T_i, H) of every token list, computing the missing ones in length-sorted batches."""
@@ -214,7 +228,9 @@ class PrefixCache:
         todo = sorted({tokens_key(s): i for i, s in enumerate(seqs) if self.get(s) is None}.values())
         if todo:
             batches = length_batches([len(seqs[i]) for i in todo], batch_size, max_tokens)
-            with torch.no_grad(), autocast():  # not inference_mode: training feeds the rows to autograd
+            # no_grad, not inference_mode: training feeds the rows to autograd; no autocast: the frozen
+            # layers hold no fp32 adapter weights, so training and scoring compute the same h_N
+            with torch.no_grad():
                 for batch in batches:
                     group = [seqs[todo[j]] for j in batch]
                     ids, mask = pad_batch(group, pad_id, device)  # (B, T), (B, T)

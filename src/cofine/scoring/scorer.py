@@ -27,7 +27,7 @@ from cofine.scoring.options import (
     pad_batch,
     prefix_option_logits,
 )
-from cofine.scoring.prefix import PrefixCache, check_adapter_split, pad_hidden, prefix_setup
+from cofine.scoring.prefix import PrefixCache, check_adapter_split, open_prefix_cache, pad_hidden
 from cofine.scoring.shard import Shard, common_keys, gather_rows
 
 # padded tokens per batch when not given: on CPU the elementwise ops (RMSNorm, GELU, RoPE) are
@@ -98,8 +98,7 @@ class Scorer:
         lm = self.loaded
         if lm.adapter_identity is not None:
             check_adapter_split(lm.meta.get("adapted_layers"), self.split, lm.meta.get("path", lm.adapter_identity))
-        hidden = int(lm.model.config.hidden_size)
-        return PrefixCache(prefix_setup(lm.identity, lm.dtype_name, self.split, lm.answer_prefix, hidden), prefix_dir)
+        return open_prefix_cache(lm, self.split, prefix_dir)
 
     def _run_batch(self, seqs: list[list[int]]) -> np.ndarray:
         lm = self.loaded

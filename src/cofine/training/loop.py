@@ -25,7 +25,7 @@ import torch
 from cofine.config import to_dict
 from cofine.errors import CofineError
 from cofine.io import atomic_write_json, sha256_file, versions, write_jsonl
-from cofine.scoring.prefix import num_layers, pad_hidden, split_of
+from cofine.scoring.prefix import num_layers, pad_hidden, prefix_rows, split_of
 from cofine.training import checkpoint as ckpt
 from cofine.training.config import TrainConfig, validate
 from cofine.training.curriculum import build_pools, make_phases, phase_at, unscheduled_families
@@ -252,28 +252,11 @@ def _setup(cfg: TrainConfig, run_dir: Path, resume: bool, overwrite: bool, accel
     }
     run = _Run(cfg, run_dir, accel, loaded, head, optimizer, loss_fn, pairs, phases, pools, cal_records, n_steps)
     if split:
-        run.split, run.hidden = split, _prefix_rows(loaded, cfg, pairs, split)
+        run.split = split  # h_N of every training pair from the frozen layers 0..N−1, cached
+        run.hidden = prefix_rows(loaded, pairs.input_ids, split, cfg.prefix_cache, cfg.conformal.batch_size)
     if saved is not None:
         run.epoch, run.delta, run.log = saved["state"]["epoch"], saved["state"]["delta"], saved["state"]["log"]
     return run
-
-
-def _prefix_rows(loaded, cfg: TrainConfig, pairs: StepPairs, split: int) -> list:
-    """h_N (T_i, H) of every training pair from the frozen layers 0..N−1, cached (cofine.scoring.prefix)."""
-    from cofine.scoring.prefix import PrefixCache, prefix_setup
-
-    hidden = int(loaded.model.config.hidden_size)
-    cache = PrefixCache(prefix_setup(loaded.identity, loaded.dtype_name, split, loaded.answer_prefix, hidden), cfg.prefix_cache)
-    pad = loaded.tokenizer.pad_token_id or 0
-    return cache.rows(
-        loaded.model,
-        pairs.input_ids,
-        split,
-        device=loaded.device,
-        batch_size=cfg.conformal.batch_size,
-        pad_id=pad,
-        autocast=lambda: autocast(loaded.device, loaded.dtype),
-    )
 
 
 def _epoch(run: _Run, epoch: int, bar) -> None:
