@@ -14,6 +14,9 @@
 #     once per seed instead of once per model; the paper preset trains every model from the base.
 # Before issue 10 this preset trained each of the 11 models for 240 steps x 4 = 960 examples from the
 # base with attention LoRA in every layer (104 min) and every model learned only the action prior.
+# Measured on 2026-12-15 in a fresh clone: 61 min 10 s wall clock in two invocations (stopped once on
+# purpose after the first warm starts and resumed); UA 80.7 % per-step top-1, help 94.0 %, CoFine 92.0 %
+# (docs/training.md, "CPU recipe").
 name: cpu
 model: embedded
 style: focus

@@ -9,6 +9,8 @@
 # scoring runs the top 4 layers only); batch 8, lr 3e-4 with a 20-step warm-up and cosine decay, all
 # families mixed from the start (curriculum off), δ every K = 3 epochs on 30 M_cal scenarios.
 # 300 steps x 8 = 2,400 examples per model (the pre-issue-10 preset: 120 x 4 = 480).
+# Measured on 2026-12-15 in a fresh clone (2-core CPU, two sub-runs at a time): 14 min 49 s (set-up 63 s
+# before it); UA 68.3 % per-step top-1 on validation, help 98.4 % (docs/training.md, "CPU recipe").
 name: quick
 model: embedded
 style: focus
