@@ -72,6 +72,7 @@ class Scorer:
         compile: bool = False,
         prefix_split: int = 0,
         prefix_dir: str | None = None,
+        prefix_cache: PrefixCache | None = None,
     ):
         self.loaded = loaded
         self.batch_size = batch_size
@@ -82,7 +83,7 @@ class Scorer:
         tok = loaded.tokenizer
         self.pad_id = tok.pad_token_id if tok.pad_token_id is not None else 0
         self.split = prefix_split
-        self.prefix = self._prefix_cache(prefix_dir) if prefix_split else None
+        self.prefix = (prefix_cache or self._prefix_cache(prefix_dir)) if prefix_split else None
         self.cache = ScoreCache(cache_dir, self.setup_key()) if cache_dir else None
         if compile:
             compile_decoder_layers(loaded.model)

@@ -25,7 +25,7 @@ import torch
 from cofine.config import to_dict
 from cofine.errors import CofineError
 from cofine.io import atomic_write_json, sha256_file, versions, write_jsonl
-from cofine.scoring.prefix import num_layers, pad_hidden, prefix_rows, split_of
+from cofine.scoring.prefix import num_layers, open_prefix_cache, pad_hidden, split_of
 from cofine.training import checkpoint as ckpt
 from cofine.training.config import TrainConfig, validate
 from cofine.training.curriculum import build_pools, make_phases, phase_at, unscheduled_families
@@ -71,7 +71,7 @@ def _encode(loaded):
     return encode
 
 
-def calibrate_delta(loaded, records: list[dict], cfg: TrainConfig, accel) -> tuple[Any, dict]:
+def calibrate_delta(loaded, records: list[dict], cfg: TrainConfig, accel, prefix=None) -> tuple[Any, dict]:
     """Algorithm 1 on M_cal with the current parameters (eval mode); batches sharded over the ranks.
 
     The scorer's batch plan does not depend on the number of processes, so δ does not either.
@@ -91,6 +91,7 @@ def calibrate_delta(loaded, records: list[dict], cfg: TrainConfig, accel) -> tup
         shard=shard,
         prefix_split=split,
         prefix_dir=cfg.prefix_cache,
+        prefix_cache=prefix,  # the run's open cache: its chunks are not re-read and re-hashed every δ
     )
     probs = scorer.score_dataset(records, cfg.data.style)  # list of (H_i, 6)
     loaded.model.train(was_training)
@@ -207,6 +208,7 @@ class _Run:
     last_plot: float = 0.0
     split: int = 0  # N: layers below are frozen and their output cached (lora.top_layers)
     hidden: list | None = None  # (T_i, H) h_N of every training pair when split > 0
+    prefix: Any = None  # the open PrefixCache (split > 0), shared with every δ of the run
 
 
 def _setup(cfg: TrainConfig, run_dir: Path, resume: bool, overwrite: bool, accel) -> _Run:
@@ -253,7 +255,11 @@ def _setup(cfg: TrainConfig, run_dir: Path, resume: bool, overwrite: bool, accel
     run = _Run(cfg, run_dir, accel, loaded, head, optimizer, loss_fn, pairs, phases, pools, cal_records, n_steps)
     if split:
         run.split = split  # h_N of every training pair from the frozen layers 0..N−1, cached
-        run.hidden = prefix_rows(loaded, pairs.input_ids, split, cfg.prefix_cache, cfg.conformal.batch_size)
+        run.prefix = open_prefix_cache(loaded, split, cfg.prefix_cache)
+        pad = loaded.tokenizer.pad_token_id or 0
+        run.hidden = run.prefix.rows(
+            loaded.model, pairs.input_ids, split, device=loaded.device, batch_size=cfg.conformal.batch_size, pad_id=pad
+        )
     if saved is not None:
         run.epoch, run.delta, run.log = saved["state"]["epoch"], saved["state"]["delta"], saved["state"]["log"]
     return run
@@ -266,7 +272,7 @@ def _epoch(run: _Run, epoch: int, bar) -> None:
     rec: dict[str, Any] = {"epoch": epoch, "phase": phase.index + 1, "family": phase.family}
     t0 = time.perf_counter()
     if run.delta is None or (epoch - 1) % cfg.conformal.K == 0:
-        cal, rec["cal"] = calibrate_delta(run.loaded, run.cal_records, cfg, run.accel)
+        cal, rec["cal"] = calibrate_delta(run.loaded, run.cal_records, cfg, run.accel, run.prefix)
         run.delta = cal.delta
     t1 = time.perf_counter()
     pool = run.pools[phase.index]
@@ -334,7 +340,7 @@ def train(
     finally:
         if bar is not None:
             bar.close()
-    final, final_metrics = calibrate_delta(run.loaded, run.cal_records, cfg, accel)
+    final, final_metrics = calibrate_delta(run.loaded, run.cal_records, cfg, accel, run.prefix)
     if accel.is_main_process:
         if run.last_plot == 0.0 and run.log:
             _plot(run.log, run_dir, cfg)
