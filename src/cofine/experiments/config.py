@@ -100,6 +100,18 @@ class ExperimentConfig:
     runtime: RuntimeSection = field(default_factory=RuntimeSection)
 
 
+def train_value(cfg: ExperimentConfig, key: str) -> Any:
+    """The value of a dotted ``TrainConfig`` key in ``cfg.train`` (nested or given dotted), None if unset."""
+
+    def get(d: dict, k: str) -> Any:
+        if k in d:
+            return d[k]
+        head, _, rest = k.partition(".")
+        return get(d[head], rest) if rest and isinstance(d.get(head), dict) else None
+
+    return get(cfg.train, key)
+
+
 def preset_dir() -> Path:
     """``configs/experiments`` of the source tree (or ``$COFINE_PRESETS``)."""
     import os

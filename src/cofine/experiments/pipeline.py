@@ -112,7 +112,7 @@ def analyse(cfg: ExperimentConfig, out: Path) -> tuple[dict, dict, dict]:
     tables = analysis.build_tables(agg, e.coverage, e.table2_coverages, cfg.methods.main_lambda)
     main = f"cofine-l{cfg.methods.main_lambda:g}"
     if "ua" in groups and main in groups:  # Table 1's CoFine − UA with a paired 95 % bootstrap interval
-        pairs = sorted(zip(groups["ua"], groups[main], strict=False))
+        pairs = list(zip(groups["ua"], groups[main], strict=True))  # seed s of UA with seed s of CoFine
         tables["table1"]["differences"] = {
             "a": "ua",
             "b": main,

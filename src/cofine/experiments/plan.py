@@ -14,7 +14,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from cofine.experiments.config import ExperimentConfig
+from cofine.experiments.config import ExperimentConfig, train_value
 
 DATA_SPLITS = ("train", "cal", "val", "ood")
 SCORED_SPLITS = ("cal", "val", "ood")
@@ -49,14 +49,6 @@ def model_name(method: str, lam: float | None, seed: int | None) -> str:
         return f"ua-l0-s{seed}"
     lam_part = "" if lam is None else f"-l{_fmt_lambda(lam)}"
     return f"{method}{lam_part}-s{seed}"
-
-
-def _dotted(d: dict, key: str):
-    """``d["a"]["b"]`` for ``"a.b"`` (or a key given dotted at the top), None when absent."""
-    if key in d:
-        return d[key]
-    head, _, rest = key.partition(".")
-    return _dotted(d[head], rest) if rest and isinstance(d.get(head), dict) else None
 
 
 def warm_name(seed: int) -> str:
@@ -156,7 +148,7 @@ def plan_subruns(
         )
     alpha = round(1.0 - cfg.eval.coverage, 10)
     train_deps: tuple[str, ...] = ("data/train", f"data/{cal_for_training}")
-    top_layers = _dotted(cfg.train, "lora.top_layers")
+    top_layers = train_value(cfg, "lora.top_layers")
     if top_layers is not None:  # h_N of every training prompt once, before any training run needs it
         spec = {**base, "prefix_of": "train", "top_layers": top_layers}
         n_train = STEPS_PER_SCENARIO * cfg.data.n_train

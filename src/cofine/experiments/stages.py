@@ -18,7 +18,7 @@ from typing import Any
 import yaml
 
 from cofine.errors import CofineError
-from cofine.experiments.config import ExperimentConfig
+from cofine.experiments.config import ExperimentConfig, train_value
 from cofine.experiments.plan import STEPS_PER_SCENARIO, SubRun
 from cofine.io import read_jsonl, sha256_file, versions, write_jsonl
 
@@ -314,7 +314,7 @@ class RealStages:
         if loaded.adapter_identity is not None:
             layers = loaded.meta.get("adapted_layers")
             return min(layers) if layers else 0
-        return split_of(loaded.model, flatten(self.cfg.train).get("lora.top_layers"))
+        return split_of(loaded.model, train_value(self.cfg, "lora.top_layers"))
 
 
 def _read_json(path: Path) -> dict:
