@@ -60,6 +60,8 @@ def test_value_checks():
         load_experiment_config("smoke", ["methods.main_lambda=0.2"])
     with pytest.raises(CofineError, match="eval.spread"):
         load_experiment_config("smoke", ["eval.spread=iqr"])
+    with pytest.raises(CofineError, match="style 'fancy' is not a prompt style; choose one of paper, compact, focus"):
+        load_experiment_config("smoke", ["style=fancy"])
 
 
 def test_unknown_preset_lists_the_presets():

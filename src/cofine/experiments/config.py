@@ -160,6 +160,10 @@ def _validate(cfg: ExperimentConfig) -> ExperimentConfig:
         raise CofineError("methods.seeds must be a non-empty list of distinct integers")
     if not m.ua:
         raise CofineError("methods.ua must be true: every table reports relative change against UA")
+    from cofine.prompts import prompt_styles
+
+    if cfg.style not in prompt_styles():
+        raise CofineError(f"style {cfg.style!r} is not a prompt style; choose one of {', '.join(prompt_styles())}")
     if d.families is not None:
         from cofine.envs.dataset import check_families
 
