@@ -42,6 +42,22 @@ def test_score_writes_a_valid_scores_file(dataset, tmp_path, tiny):
     assert not (tmp_path / ".scores.jsonl.partial").exists()  # resume cache removed after success
 
 
+def test_scores_header_and_rows_name_the_dataset_as_labelled(dataset, tiny):
+    from cofine.io import sha256_file
+    from cofine.scoring import score_rows, scores_header
+
+    path, records = dataset
+    head = scores_header(tiny, "compact", path, dataset_label="data/val.jsonl")
+    assert head["dataset"] == "data/val.jsonl" and head["dataset_sha256"] == sha256_file(path)
+    assert (head["model"], head["adapter"], head["prompt_style"]) == ("tiny:0", None, "compact")
+    assert (head["dtype"], head["answer_prefix"]) == ("fp32", " ") and head["versions"]["torch"]
+    assert scores_header(tiny, "paper", path)["dataset"] == str(path)
+    rows = score_rows(records, [[[1.0] + [0.0] * 5]] * len(records))
+    assert [r["id"] for r in rows] == [r["id"] for r in records] and rows[0]["family"] == records[0]["family"]
+    with pytest.raises(ValueError):
+        score_rows(records, [])
+
+
 def test_score_refuses_to_overwrite_and_bad_inputs(dataset, tmp_path, capsys):
     path, _ = dataset
     out = tmp_path / "s.jsonl"

@@ -13,7 +13,7 @@ import sys
 import time
 
 from cofine.errors import CofineError
-from cofine.io import check_output_file, sha256_file, versions
+from cofine.io import check_output_file
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -59,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
     from cofine.locks import lock_output
     from cofine.prompts import check_style
     from cofine.scores_file import write_scores
-    from cofine.scoring import Scorer, Shard, load_model
+    from cofine.scoring import Scorer, Shard, load_model, score_rows, scores_header
     from cofine.scoring.shard import barrier, device_for
 
     out = check_output_file(args.out, "--out", args.overwrite, inputs=[args.dataset])
@@ -84,20 +84,8 @@ def run(args: argparse.Namespace) -> int:
     probs = scorer.score_dataset(records, args.style)
     elapsed = time.perf_counter() - t0
     if shard.is_main:
-        header = {
-            "model": loaded.identity,
-            "adapter": loaded.adapter_identity,
-            "prompt_style": args.style,
-            "dataset": str(args.dataset),
-            "dataset_sha256": sha256_file(args.dataset),
-            "dtype": loaded.dtype_name,
-            "answer_prefix": loaded.answer_prefix,
-            "versions": versions(),
-        }
-        rows = [
-            {"id": r["id"], "family": r.get("family"), "actions": r["actions"], "probs": p}
-            for r, p in zip(records, probs, strict=True)
-        ]
+        header = scores_header(loaded, args.style, args.dataset)
+        rows = score_rows(records, probs)
         write_scores(out, header, rows, overwrite=args.overwrite)
         n = sum(len(p) for p in probs)
         print(

@@ -17,6 +17,7 @@ from cofine.scoring.models import (
     load_model,
 )
 from cofine.scoring.options import check_lengths, encode_prompts, length_batches, option_logits, pad_batch
+from cofine.scoring.results import score_rows, scores_header
 from cofine.scoring.scorer import Scorer
 from cofine.scoring.shard import Shard
 from cofine.scoring.tiny import build_tiny, tiny_config
@@ -43,5 +44,7 @@ __all__ = [
     "pad_batch",
     "resolve_device",
     "resolve_dtype",
+    "score_rows",
+    "scores_header",
     "tiny_config",
 ]

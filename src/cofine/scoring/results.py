@@ -1,0 +1,47 @@
+"""What a scoring run writes: the header and the rows of a scores file (``cofine.scores_file`` format).
+
+``cofine score`` and the experiment sweep both build their scores files with these two functions, so
+the header names the model, adapter, prompt style, dtype and dataset the same way wherever it is written.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from cofine.io import sha256_file, versions
+from cofine.scoring.models import LoadedModel
+
+
+def scores_header(
+    loaded: LoadedModel, style: str, dataset_path: str | Path, dataset_label: str | None = None
+) -> dict[str, Any]:
+    """The header of a scores file for ``loaded`` scoring ``dataset_path`` with prompt ``style``.
+
+    ``dataset_label`` is what the "dataset" field says (default: ``dataset_path`` as given, e.g. a path
+    relative to a run folder); "dataset_sha256" is always the hash of the file at ``dataset_path``.
+    ``write_scores`` adds kind, schema and n_scenarios.
+    """
+    return {
+        "model": loaded.identity,
+        "adapter": loaded.adapter_identity,
+        "prompt_style": style,
+        "dataset": str(dataset_path) if dataset_label is None else dataset_label,
+        "dataset_sha256": sha256_file(dataset_path),
+        "dtype": loaded.dtype_name,
+        "answer_prefix": loaded.answer_prefix,
+        "versions": versions(),
+    }
+
+
+def score_rows(records: Sequence[dict], probs: Sequence[Any]) -> list[dict[str, Any]]:
+    """One ``{"id", "family", "actions", "probs"}`` row per scenario record; ``probs[i]`` is (H_i, 6).
+
+    ``records`` and ``probs`` must have the same length (ValueError otherwise); a record without a
+    family gets ``"family": null``.
+    """
+    return [
+        {"id": r["id"], "family": r.get("family"), "actions": r["actions"], "probs": p}
+        for r, p in zip(records, probs, strict=True)
+    ]
