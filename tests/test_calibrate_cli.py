@@ -44,6 +44,20 @@ def test_calibrate_too_few_scenarios_warns(tmp_path, capsys, make_scores):
     assert "cofine: warning:" in capsys.readouterr().err
 
 
+def test_calibration_record_without_scores_file_carries_training_fields(tmp_path):
+    from cofine.conformal import calibration_record
+
+    data = tmp_path / "cal.jsonl"
+    data.write_text("{}\n")
+    cal = calibrate(*as_arrays([{"id": "a", "actions": [0], "probs": [[0.5, 0.5, 0, 0, 0, 0]]}])[:2], 0.4)
+    ident = {"model": "tiny:0", "adapter": "adapter:x@1", "prompt_style": "paper", "dataset": str(data)}
+    rec = calibration_record(cal, {**ident, "dataset_sha256": "ab"}, None, cal_metrics={"coverage": 1.0})
+    assert {k: rec[k] for k in ident} == ident and rec["dataset_sha256"] == "ab"
+    assert rec["scores"] is None and rec["scores_sha256"] is None and rec["cal_metrics"] == {"coverage": 1.0}
+    assert rec["full_sets"] is True and "too few" in rec["empty_warning"] and "numpy" in rec["versions"]
+    assert "cal_metrics" not in calibration_record(cal, ident, None)
+
+
 @pytest.mark.parametrize("alpha", ["0", "1", "1.5", "-0.2"])
 def test_bad_alpha(tmp_path, capsys, alpha, make_scores):
     scores = make_scores(tmp_path / "cal.jsonl", 20)

@@ -12,29 +12,48 @@ KIND = "cofine-calibration"
 IDENTITY_KEYS = ("model", "adapter", "prompt_style")
 
 
-def calibration_record(cal: Calibration, scores_header: dict, scores_path: str | Path) -> dict:
-    """The JSON object for ``cal``: δ, α, D (= n), k, q̂, full-sets flag, model identity, provenance."""
-    warning = None
-    if cal.full_sets:
-        warning = (
-            f"k={cal.k} > D={cal.n}: too few calibration scenarios for 1-alpha={1 - cal.alpha:g}; "
-            "delta = 0 and every prediction set is the full action set"
-        )
-    return {
+def calibration_record(
+    cal: Calibration,
+    scores_header: dict,
+    scores_path: str | Path | None,
+    *,
+    cal_metrics: dict | None = None,
+) -> dict:
+    """The JSON object for ``cal``: δ, α, D (= n), k, q̂, full-sets flag, model identity, provenance.
+
+    ``scores_header`` gives model, adapter, prompt_style, dataset and dataset_sha256 (a scores file's
+    header, or the same fields of a training run). ``scores_path`` is the calibration scores file, or
+    None when δ was computed without one (a training run: "scores" and "scores_sha256" are null).
+    ``cal_metrics`` (the training run's metrics on M_cal) is written as "cal_metrics" when given.
+    """
+    record = {
         "kind": KIND,
         "schema": 1,
         **cal.to_dict(),
         "coverage_target": 1.0 - cal.alpha,
-        "empty_warning": warning,
+        "empty_warning": _empty_warning(cal),
         "model": scores_header.get("model"),
         "adapter": scores_header.get("adapter"),
         "prompt_style": scores_header.get("prompt_style"),
         "dataset": scores_header.get("dataset"),
         "dataset_sha256": scores_header.get("dataset_sha256"),
-        "scores": str(scores_path),
-        "scores_sha256": sha256_file(scores_path),
-        "versions": versions(),
+        "scores": None if scores_path is None else str(scores_path),
+        "scores_sha256": None if scores_path is None else sha256_file(scores_path),
     }
+    if cal_metrics is not None:
+        record["cal_metrics"] = cal_metrics
+    record["versions"] = versions()
+    return record
+
+
+def _empty_warning(cal: Calibration) -> str | None:
+    """The record's "empty_warning": why every set is the full action set (k > D), else None."""
+    if not cal.full_sets:
+        return None
+    return (
+        f"k={cal.k} > D={cal.n}: too few calibration scenarios for 1-alpha={1 - cal.alpha:g}; "
+        "delta = 0 and every prediction set is the full action set"
+    )
 
 
 def write_calibration(path: str | Path, record: dict, overwrite: bool = False) -> None:

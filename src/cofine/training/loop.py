@@ -24,7 +24,7 @@ import torch
 
 from cofine.config import to_dict
 from cofine.errors import CofineError
-from cofine.io import atomic_write_json, sha256_file, versions, write_jsonl
+from cofine.io import atomic_write_json, sha256_file, write_jsonl
 from cofine.scoring.prefix import num_layers, open_prefix_cache, pad_hidden, split_of
 from cofine.training import checkpoint as ckpt
 from cofine.training.config import TrainConfig, validate
@@ -167,23 +167,17 @@ def _save_adapter(run_dir: Path, model, meta: dict) -> None:
 
 
 def _calibration_record(cal, cal_metrics: dict, loaded, cfg: TrainConfig, adapter_identity: str | None) -> dict:
-    """calibration.json in the CALIB.json format of docs/contracts.md (kind "cofine-calibration")."""
-    return {
-        "kind": "cofine-calibration",
-        "schema": 1,
-        **cal.to_dict(),
-        "coverage_target": 1.0 - cal.alpha,
-        "empty_warning": None if not cal.full_sets else f"k={cal.k} > D={cal.n}: delta = 0, full sets",
+    """calibration.json in the CALIB.json format of docs/contracts.md (δ computed on M_cal, no scores file)."""
+    from cofine.conformal import calibration_record
+
+    identity = {
         "model": loaded.identity,
         "adapter": adapter_identity,
         "prompt_style": cfg.data.style,
         "dataset": cfg.data.cal,
         "dataset_sha256": sha256_file(cfg.data.cal),
-        "scores": None,
-        "scores_sha256": None,
-        "cal_metrics": cal_metrics,
-        "versions": versions(),
     }
+    return calibration_record(cal, identity, None, cal_metrics=cal_metrics)
 
 
 @dataclass
