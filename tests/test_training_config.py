@@ -11,10 +11,11 @@ from cofine.training.curriculum import build_pools, make_phases, phase_at, unsch
 from cofine.training.data import StepPairs, check_records, collate, epoch_batches, steps_in_epoch
 
 
-def test_families_match_the_dataset_contract():
+def test_families_are_the_dataset_contract():
     from cofine.envs import FAMILIES as ENV_FAMILIES
+    from cofine.training import config, curriculum
 
-    assert tuple(FAMILIES) == tuple(ENV_FAMILIES)
+    assert FAMILIES is ENV_FAMILIES and config.FAMILIES is ENV_FAMILIES and curriculum.FAMILIES is ENV_FAMILIES
 
 
 def test_defaults_are_appendix_b(tmp_path):

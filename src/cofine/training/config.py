@@ -14,9 +14,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from cofine.config import _merge, apply_overrides, from_dict, read_yaml_mapping, to_dict
+from cofine.envs import FAMILIES
 from cofine.errors import CofineError
-
-FAMILIES = ("GoTo", "PickUp", "PickUpThenGoTo", "PutNext")
+from cofine.training.curriculum import check_schedule
 
 
 @dataclass
@@ -182,8 +182,6 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         raise CofineError(f"threads must be >= 1 or null (torch default), got {cfg.threads}")
     if cfg.model.dtype not in ("auto", "bf16", "fp32"):
         raise CofineError(f"model.dtype must be auto, bf16 or fp32, got {cfg.model.dtype!r}")
-    from cofine.training.curriculum import check_schedule
-
     check_schedule(cfg.curriculum)
     return cfg
 

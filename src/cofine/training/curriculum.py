@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from cofine.envs import FAMILIES
 from cofine.errors import CofineError
 
 
@@ -27,8 +28,6 @@ class Phase:
 
 def check_schedule(cur) -> None:
     """Validate a ``CurriculumSection``: equal lengths, known families, epochs 1 < ... increasing."""
-    from cofine.training.config import FAMILIES
-
     if not cur.enabled:
         return
     n = len(cur.families)
