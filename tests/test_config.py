@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 
 import pytest
 
-from cofine.config import apply_overrides, load_config, to_dict
+from cofine.config import apply_overrides, diff_keys, load_config, merge_dicts, to_dict
 from cofine.errors import CofineError
 
 
@@ -76,3 +76,31 @@ def test_missing_and_malformed_files(tmp_path):
 def test_apply_overrides_builds_nested_sections():
     d = apply_overrides({}, ["a.b.c=3", "a.d=hello"])
     assert d == {"a": {"b": {"c": 3}, "d": "hello"}}
+
+
+def test_diff_keys_and_merge_dicts():
+    assert diff_keys({"a": {"b": 1, "c": 2}}, {"a": {"b": 1, "c": 3}, "d": 0}) == ["a.c", "d"]
+    assert diff_keys({"a": None}, {}) == ["a"] and diff_keys({"a": None}, {}, missing_is_none=True) == []
+    assert diff_keys({"a": {"b": 1}}, {}, missing_is_none=True) == ["a"]  # a section against nothing
+    assert diff_keys({"a": {"b": 1}, "c": 1}, {"a": {"b": 2}, "c": 2}, ignore=("a.b",)) == ["c"]
+    assert diff_keys({"lr": 1}, {"lr": 2}, "train.") == ["train.lr"]
+    base = {"a": {"b": 1, "c": 2}, "d": 0}
+    assert merge_dicts(base, {"a": {"c": 3}, "e": 1}) == {"a": {"b": 1, "c": 3}, "d": 0, "e": 1}
+    assert base == {"a": {"b": 1, "c": 2}, "d": 0}
+
+
+def test_load_config_normalise_runs_after_yaml_and_after_overrides(tmp_path):
+    p = tmp_path / "c.yaml"
+    p.write_text("nom: y\n")
+    seen = []
+
+    def normalise(data: dict) -> dict:
+        seen.append(dict(data))
+        if "nom" in data:
+            data["name"] = data.pop("nom")
+        return data
+
+    cfg = load_config(Cfg, p, ["nom=z", "optim.lr=1e-3"], normalise=normalise)
+    assert cfg.name == "z" and cfg.optim.lr == pytest.approx(1e-3) and len(seen) == 2
+    with pytest.raises(CofineError, match="see configs/train/"):
+        load_config(Cfg, tmp_path / "none.yaml", where="configs/train/")

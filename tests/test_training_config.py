@@ -4,9 +4,10 @@ import numpy as np
 import pytest
 import torch
 
+from cofine.config import diff_keys
 from cofine.errors import CofineError
 from cofine.training import FAMILIES, load_train_config
-from cofine.training.config import CurriculumSection, diff_keys
+from cofine.training.config import VOLATILE_KEYS, CurriculumSection
 from cofine.training.curriculum import build_pools, make_phases, phase_at, unscheduled_families
 from cofine.training.data import StepPairs, check_records, collate, epoch_batches, steps_in_epoch
 
@@ -64,7 +65,12 @@ def test_bad_config_values(overrides, match):
 def test_diff_keys_ignores_progress():
     a = {"optim": {"lr": 1e-4, "seed": 0}, "progress": True}
     b = {"optim": {"lr": 2e-4, "seed": 0}, "progress": False}
-    assert diff_keys(a, b) == ["optim.lr"]
+    assert diff_keys(a, b, ignore=VOLATILE_KEYS, missing_is_none=True) == ["optim.lr"]
+    # what --resume compares: a key an older run did not save equals the new key's null default
+    saved = {"lora": {"r": 16}, "model": {"device": "cpu"}}
+    now = {"lora": {"r": 16, "top_layers": None}, "model": {"device": "cuda"}}
+    assert diff_keys(saved, now, ignore=VOLATILE_KEYS, missing_is_none=True) == []
+    assert diff_keys(saved, {**now, "lora": {"r": 8}}, ignore=VOLATILE_KEYS, missing_is_none=True) == ["lora.r"]
 
 
 def test_phases_and_pools():

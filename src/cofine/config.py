@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import types
 import typing
+from collections.abc import Callable, Collection
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -18,6 +19,7 @@ from cofine.errors import CofineError
 from cofine.io import read_text
 
 T = TypeVar("T")
+_ABSENT = object()  # a key missing from one side of diff_keys
 
 
 def _check_type(value: Any, tp: Any, key: str) -> Any:
@@ -47,7 +49,7 @@ def _check_type(value: Any, tp: Any, key: str) -> Any:
             raise CofineError(f"config key '{key}' must be a mapping, got {value!r}")
         return dict(value)
     if tp is float:
-        if isinstance(value, str):  # PyYAML reads 1e-4 (no dot) as a string
+        if isinstance(value, str):  # PyYAML (YAML 1.1) reads 1e-4 (no dot) as a string: every config gets this
             try:
                 value = float(value)
             except ValueError:
@@ -93,6 +95,7 @@ def from_dict(cls: type[T], data: dict, prefix: str = "") -> T:
 
 
 def to_dict(cfg: Any) -> dict:
+    """The config dataclass ``cfg`` as a nested plain dict (what is saved next to every run)."""
     return dataclasses.asdict(cfg)
 
 
@@ -120,10 +123,33 @@ def _defaults(cls: type) -> dict:
     return to_dict(cls())
 
 
-def _merge(base: dict, top: dict) -> dict:
+def merge_dicts(base: dict, top: dict) -> dict:
+    """``base`` updated by ``top``, recursively where both hold a mapping under a key (neither is changed)."""
     out = dict(base)
     for k, v in top.items():
-        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+        out[k] = merge_dicts(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def diff_keys(
+    a: Any, b: Any, prefix: str = "", *, ignore: Collection[str] = (), missing_is_none: bool = False
+) -> list[str]:
+    """Sorted dotted keys whose values differ between two nested dicts (e.g. two resolved configs).
+
+    Recurses where both sides hold a mapping; a key on one side only differs, unless
+    ``missing_is_none`` and the other side holds None there. Dotted keys in ``ignore`` (at any depth,
+    e.g. "model.device") are skipped. ``prefix`` is prepended to every key ("train." gives "train.lr").
+    """
+    if not (isinstance(a, dict) and isinstance(b, dict)):
+        return [] if a == b else [prefix.rstrip(".")]
+    absent = None if missing_is_none else _ABSENT
+    out: list[str] = []
+    for k in sorted(set(a) | set(b)):
+        key = f"{prefix}{k}"
+        if key not in ignore:
+            out += diff_keys(
+                a.get(k, absent), b.get(k, absent), key + ".", ignore=ignore, missing_is_none=missing_is_none
+            )
     return out
 
 
@@ -164,8 +190,24 @@ def read_yaml_mapping(path: str | Path, where: str = "configs/") -> dict:
     return data
 
 
-def load_config(cls: type[T], path: str | Path | None = None, overrides: list[str] | None = None) -> T:
-    """Defaults of ``cls`` <- YAML file ``path`` <- dotted ``overrides``, validated."""
-    data = read_yaml_mapping(path) if path is not None else {}
+def load_config(
+    cls: type[T],
+    path: str | Path | None = None,
+    overrides: list[str] | None = None,
+    *,
+    where: str = "configs/",
+    normalise: Callable[[dict], dict] | None = None,
+) -> T:
+    """Defaults of ``cls`` <- YAML file ``path`` <- dotted ``overrides``, validated by type.
+
+    ``where`` is the folder named in the error for a missing or bad file. ``normalise`` (if given)
+    rewrites the raw dict in place, once after the YAML and once after the overrides (aliases,
+    shorthands). Strings such as "1e-4" become floats for float keys (:func:`from_dict`).
+    """
+    data = read_yaml_mapping(path, where) if path is not None else {}
+    if normalise is not None:
+        normalise(data)
     apply_overrides(data, overrides or [])
-    return from_dict(cls, _merge(_defaults(cls), data))
+    if normalise is not None:
+        normalise(data)
+    return from_dict(cls, merge_dicts(_defaults(cls), data))

@@ -8,12 +8,10 @@ means "no curriculum" (``curriculum.enabled = false``).
 
 from __future__ import annotations
 
-import dataclasses
-import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from cofine.config import _merge, apply_overrides, from_dict, read_yaml_mapping, to_dict
+from cofine.config import load_config
 from cofine.envs import FAMILIES
 from cofine.errors import CofineError
 from cofine.training.curriculum import check_schedule
@@ -117,29 +115,8 @@ def _normalise(data: dict) -> dict:
 
 def load_train_config(path: str | Path | None = None, overrides: list[str] | None = None) -> TrainConfig:
     """Defaults ← YAML ``path`` ← ``overrides`` (``a.b=value``), validated (see :func:`validate`)."""
-    data = read_yaml_mapping(path, "configs/train/") if path is not None else {}
-    _normalise(data)
-    apply_overrides(data, [_alias_override(o) for o in overrides or []])
-    _normalise(data)
-    _coerce_floats(data, TrainConfig)
-    cfg = from_dict(TrainConfig, _merge(to_dict(TrainConfig()), data))
-    return validate(cfg)
-
-
-def _coerce_floats(data: dict, cls: type) -> None:
-    """YAML 1.1 reads ``1e-4`` (no dot) as a string: turn such strings into floats for float keys."""
-    hints = typing.get_type_hints(cls)
-    for key, value in data.items():
-        tp = hints.get(key)
-        if tp is None:
-            continue
-        if dataclasses.is_dataclass(tp) and isinstance(value, dict):
-            _coerce_floats(value, tp)
-        elif float in typing.get_args(tp) + (tp,) and isinstance(value, str):
-            try:
-                data[key] = float(value)
-            except ValueError:
-                pass
+    aliased = [_alias_override(o) for o in overrides or []]
+    return validate(load_config(TrainConfig, path, aliased, where="configs/train/", normalise=_normalise))
 
 
 def _alias_override(ov: str) -> str:
@@ -184,18 +161,3 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         raise CofineError(f"model.dtype must be auto, bf16 or fp32, got {cfg.model.dtype!r}")
     check_schedule(cfg.curriculum)
     return cfg
-
-
-def diff_keys(a: dict, b: dict, prefix: str = "") -> list[str]:
-    """Dotted keys whose values differ between two config dicts (volatile keys ignored)."""
-    out = []
-    for k in sorted(set(a) | set(b)):
-        key = f"{prefix}{k}"
-        if key in VOLATILE_KEYS:
-            continue
-        va, vb = a.get(k), b.get(k)
-        if isinstance(va, dict) and isinstance(vb, dict):
-            out += diff_keys(va, vb, key + ".")
-        elif va != vb:
-            out.append(key)
-    return out
