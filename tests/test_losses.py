@@ -7,7 +7,7 @@ import torch
 import torch.nn.functional as F
 
 from cofine.errors import CofineError
-from cofine.training.losses import CoFineLoss, ConfTrLoss, CrossEntropy, make_loss
+from cofine.training.losses import CoFineLoss, ConfTrLoss, CrossEntropy, check_method, make_loss
 
 # rows: A = y in set with a rival in set; B = y outside the set; C = singleton {y}; D = y in a 3-set
 TABLE = [
@@ -150,6 +150,21 @@ def test_bad_hyper_parameters():
         ConfTrLoss(0.1, beta=0.0)
     assert isinstance(make_loss("ua", 0.0), CrossEntropy)
     assert make_loss("cofine").lam == pytest.approx(0.1)
+
+
+def test_check_method_resolves_the_default_lambda_and_refuses_what_make_loss_refuses():
+    assert check_method("ua") == 0.0 and check_method("ua", 0) == 0.0
+    assert check_method("cofine") == pytest.approx(0.1) and check_method("ui", 0.3) == pytest.approx(0.3)
+    for args, match in (
+        (("sgd",), "unknown method.name 'sgd'; choose one of ua, cofine, ui"),
+        (("cofine", float("nan")), "lambda must be >= 0"),
+        (("ua", 0.2), "λ = 0 baseline"),
+        (("cofine", 0.1, "soft"), "method.psi must be one of hard, sigmoid"),
+    ):
+        with pytest.raises(CofineError, match=match):
+            check_method(*args)
+        with pytest.raises(CofineError, match=match):
+            make_loss(*args)
 
 
 def test_bf16_logits_are_computed_in_fp32():

@@ -15,6 +15,7 @@ from cofine.config import load_config
 from cofine.envs import FAMILIES
 from cofine.errors import CofineError
 from cofine.training.curriculum import check_schedule
+from cofine.training.losses import check_method
 
 
 @dataclass
@@ -125,18 +126,8 @@ def _alias_override(ov: str) -> str:
 
 def validate(cfg: TrainConfig) -> TrainConfig:
     """Check values the type system cannot (ranges, names) and resolve λ; returns ``cfg``."""
-    from cofine.training.losses import METHODS, PSI_KINDS, _check_lambda
-
     m = cfg.method
-    if m.name not in METHODS:
-        raise CofineError(f"method.name {m.name!r} is unknown; choose one of {', '.join(METHODS)}")
-    if m.lam is not None:
-        _check_lambda(m.lam)
-    if m.name == "ua" and m.lam not in (None, 0.0):
-        raise CofineError(f"method ua is the λ = 0 baseline, got lambda {m.lam}; drop --lambda or use --method cofine")
-    m.lam = (0.0 if m.name == "ua" else 0.1) if m.lam is None else float(m.lam)
-    if m.psi not in PSI_KINDS:
-        raise CofineError(f"method.psi must be one of {', '.join(PSI_KINDS)}, got {m.psi!r}")
+    m.lam = check_method(m.name, m.lam, m.psi)  # None -> the method's default λ
     if cfg.conformal.K <= 0:
         raise CofineError(f"conformal.K (recalibrate δ every K epochs) must be >= 1, got {cfg.conformal.K}")
     if not 0.0 < cfg.conformal.alpha < 1.0:

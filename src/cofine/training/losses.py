@@ -20,10 +20,39 @@ METHODS = ("ua", "cofine", "ui")
 PSI_KINDS = ("hard", "sigmoid")
 
 
-def _check_lambda(lam: float) -> float:
+DEFAULT_LAMBDA = 0.1  # λ of cofine and ui when none is given (Appendix B)
+
+
+def check_lambda(lam: float) -> float:
+    """λ as a float; CofineError unless λ ≥ 0 (eq. 3 uses λ > 0, UA is λ = 0; NaN is refused)."""
     lam = float(lam)
     if not lam >= 0.0:  # also rejects NaN
         raise CofineError(f"lambda must be >= 0 (eq. 3 uses λ > 0, UA is λ = 0), got {lam}; pass e.g. --lambda 0.1")
+    return lam
+
+
+def check_psi(psi: str) -> str:
+    """``psi`` if it is one of PSI_KINDS (the CoFine gate ψ), else CofineError naming method.psi."""
+    if psi not in PSI_KINDS:
+        raise CofineError(f"method.psi must be one of {', '.join(PSI_KINDS)}, got {psi!r}")
+    return psi
+
+
+def check_method(name: str, lam: float | None = None, psi: str = "hard") -> float:
+    """Check a method choice before any model loads and return its λ (``lam=None``: the method's default).
+
+    ``name`` must be one of METHODS, ``psi`` one of PSI_KINDS, λ ≥ 0, and UA is the λ = 0 baseline
+    (0.0 by default, any other λ is refused); cofine and ui default to DEFAULT_LAMBDA.
+    """
+    if name not in METHODS:
+        raise CofineError(f"unknown method.name {name!r}; choose one of {', '.join(METHODS)}")
+    if lam is not None:
+        lam = check_lambda(lam)
+    if name == "ua" and lam not in (None, 0.0):
+        raise CofineError(f"method ua is the λ = 0 baseline, got lambda {lam}; drop --lambda or use --method cofine")
+    check_psi(psi)
+    if lam is None:
+        return 0.0 if name == "ua" else DEFAULT_LAMBDA
     return lam
 
 
@@ -76,11 +105,10 @@ class CoFineLoss(nn.Module):
 
     name = "cofine"
 
-    def __init__(self, lam: float = 0.1, psi: str = "hard", temperature: float = 50.0):
+    def __init__(self, lam: float = DEFAULT_LAMBDA, psi: str = "hard", temperature: float = 50.0):
         super().__init__()
-        self.lam = _check_lambda(lam)
-        if psi not in PSI_KINDS:
-            raise CofineError(f"method.psi must be one of {', '.join(PSI_KINDS)}, got {psi!r}")
+        self.lam = check_lambda(lam)
+        check_psi(psi)
         if psi == "sigmoid" and not temperature > 0:
             raise CofineError(f"method.temperature must be > 0 for psi=sigmoid, got {temperature}")
         self.psi = psi
@@ -111,9 +139,9 @@ class ConfTrLoss(nn.Module):
 
     name = "ui"
 
-    def __init__(self, lam: float = 0.1, beta: float = 0.1):
+    def __init__(self, lam: float = DEFAULT_LAMBDA, beta: float = 0.1):
         super().__init__()
-        self.lam = _check_lambda(lam)
+        self.lam = check_lambda(lam)
         if not beta > 0:
             raise CofineError(f"method.beta must be > 0, got {beta}; the paper uses 0.1")
         self.beta = float(beta)
@@ -136,13 +164,13 @@ class ConfTrLoss(nn.Module):
 def make_loss(
     method: str, lam: float | None = None, psi: str = "hard", temperature: float = 50.0, beta: float = 0.1
 ) -> nn.Module:
-    """The loss module of ``method`` (ua | cofine | ui); ``lam=None`` means the method's default."""
+    """The loss module of ``method`` (ua | cofine | ui); ``lam=None`` means the method's default.
+
+    Bad choices fail as in :func:`check_method` (unknown method, λ < 0, UA with λ ≠ 0, unknown ψ).
+    """
+    lam = check_method(method, lam, psi)
     if method == "ua":
-        if lam not in (None, 0, 0.0):
-            raise CofineError(f"method ua is the λ = 0 baseline, got lambda {lam}; drop --lambda or use --method cofine")
         return CrossEntropy()
     if method == "cofine":
-        return CoFineLoss(0.1 if lam is None else lam, psi=psi, temperature=temperature)
-    if method == "ui":
-        return ConfTrLoss(0.1 if lam is None else lam, beta=beta)
-    raise CofineError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
+        return CoFineLoss(lam, psi=psi, temperature=temperature)
+    return ConfTrLoss(lam, beta=beta)
