@@ -157,6 +157,21 @@ def test_cofine_plan_refuses_a_calibration_for_another_model(tmp_path, monkeypat
     assert "model 'embedded:gemma' vs loaded 'tiny:0'" in err and "--allow-mismatch" in err
 
 
+def test_plan_identity_check_uses_the_calibration_file_rule(tiny, capsys):
+    from cofine.cli.plan import _check_identity
+    from cofine.errors import CofineError
+
+    same = {"model": "tiny:0", "adapter": None, "prompt_style": None}  # a calibration without a style fits any
+    _check_identity(same, tiny, "compact", "c.json", allow=False)
+    with pytest.raises(CofineError, match="model None vs loaded 'tiny:0'"):  # a record without "model"
+        _check_identity({"adapter": None}, tiny, "paper", "c.json", allow=False)
+    other = {**same, "adapter": "adapter:a@1", "prompt_style": "paper"}
+    _check_identity(other, tiny, "compact", "c.json", allow=True)
+    err = capsys.readouterr().err
+    assert "adapter 'adapter:a@1' vs loaded None; prompt_style 'paper' vs loaded 'compact'" in err
+    assert "(allowed by --allow-mismatch)" in err
+
+
 def test_cofine_plan_bad_input(tmp_path, capsys, make_calib):
     calib = make_calib(10)
     capsys.readouterr()

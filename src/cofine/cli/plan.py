@@ -105,13 +105,12 @@ def _scenarios(args: argparse.Namespace) -> list[tuple[str, int]]:
 
 
 def _check_identity(rec: dict, loaded, style: str, calib: str, allow: bool) -> None:
-    diffs = []
-    if rec.get("model") != loaded.identity:
-        diffs.append(f"model {rec.get('model')!r} vs loaded {loaded.identity!r}")
-    if rec.get("adapter") != loaded.adapter_identity:
-        diffs.append(f"adapter {rec.get('adapter')!r} vs loaded {loaded.adapter_identity!r}")
-    if rec.get("prompt_style") not in (None, style):
-        diffs.append(f"prompt style {rec.get('prompt_style')!r} vs {style!r}")
+    """Refuse (or with ``allow`` warn about) a calibration made for another model, adapter or style."""
+    from cofine.conformal.calibration_file import IDENTITY_KEYS, identity_mismatch
+
+    now = {"model": loaded.identity, "adapter": loaded.adapter_identity, "prompt_style": style}
+    # a field the calibration lacks counts as null: a record without "model" does not fit a loaded model
+    diffs = identity_mismatch({k: rec.get(k) for k in IDENTITY_KEYS}, now, b_name="loaded")
     if not diffs:
         return
     msg = f"calibration {calib} was made for another setup: {'; '.join(diffs)}"

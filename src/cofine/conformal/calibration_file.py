@@ -113,8 +113,13 @@ def read_calibration(path: str | Path) -> tuple[Calibration, dict]:
     return cal, rec
 
 
-def identity_mismatch(a: dict, b: dict) -> list[str]:
-    """Names of identity fields (model, adapter, prompt style) that differ between two headers/records."""
+def identity_mismatch(a: dict, b: dict, b_name: str = "") -> list[str]:
+    """Identity fields (model, adapter, prompt style) that differ between two headers/records, in words.
+
+    A key missing from either side is not compared, nor is prompt_style when either side is None (a
+    file that does not record it). ``b_name`` labels ``b``'s values: "model 'x' vs loaded 'y'".
+    """
+    label = f"{b_name} " if b_name else ""
     out = []
     for key in IDENTITY_KEYS:
         if key not in a or key not in b:
@@ -122,5 +127,5 @@ def identity_mismatch(a: dict, b: dict) -> list[str]:
         if key == "prompt_style" and (a[key] is None or b[key] is None):
             continue
         if a[key] != b[key]:
-            out.append(f"{key} {a[key]!r} vs {b[key]!r}")
+            out.append(f"{key} {a[key]!r} vs {label}{b[key]!r}")
     return out
