@@ -15,6 +15,7 @@ from cofine.scoring import (
     build_tiny,
     check_option_tokens,
     embedded_identity,
+    is_tiny_model,
     load_model,
     resolve_device,
     resolve_dtype,
@@ -98,6 +99,11 @@ def test_tiny_loads_in_resolved_dtype_and_is_seeded(tiny):
     assert torch.equal(wa, wb) and not torch.equal(wa, wc)
     with pytest.raises(CofineError, match="integer seed"):
         load_model("tiny:x")
+
+
+def test_is_tiny_model_names():
+    assert is_tiny_model("tiny") and is_tiny_model("tiny:3") and is_tiny_model("tiny:x")  # seed checked on load
+    assert not any(is_tiny_model(n) for n in (None, "", "embedded", "tinyllama", "org/tiny", "./tiny"))
 
 
 def test_missing_model_path():

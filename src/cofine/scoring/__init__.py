@@ -20,7 +20,7 @@ from cofine.scoring.options import check_lengths, encode_prompts, length_batches
 from cofine.scoring.results import score_rows, scores_header
 from cofine.scoring.scorer import Scorer
 from cofine.scoring.shard import Shard
-from cofine.scoring.tiny import build_tiny, tiny_config
+from cofine.scoring.tiny import build_tiny, is_tiny_model, tiny_config
 
 __all__ = [
     "ADAPTER_META",
@@ -38,6 +38,7 @@ __all__ = [
     "embedded_identity",
     "embedded_tokenizer",
     "encode_prompts",
+    "is_tiny_model",
     "length_batches",
     "load_model",
     "option_logits",

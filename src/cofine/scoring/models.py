@@ -23,6 +23,7 @@ import torch
 from cofine.actions import OPTION_TEXTS
 from cofine.errors import CofineError
 from cofine.scoring.device import DTYPE_NAMES, resolve_device, resolve_dtype
+from cofine.scoring.tiny import build_tiny, is_tiny_model, parse_tiny
 
 EMBEDDED = "embedded"
 ADAPTER_META = "cofine_adapter.json"
@@ -315,9 +316,7 @@ def _source(name: str) -> _Source:
             "gemma3_text",
             lambda: AutoModelForCausalLM.from_pretrained(folder, dtype=torch.float32),
         )
-    if name == "tiny" or name.startswith("tiny:"):
-        from cofine.scoring.tiny import build_tiny, parse_tiny
-
+    if is_tiny_model(name):
         seed = parse_tiny(name)
         return _Source(f"tiny:{seed}", embedded_tokenizer(), "gemma3_text", lambda: build_tiny(seed))
     return _hub_or_local(name)

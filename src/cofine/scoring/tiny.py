@@ -30,6 +30,17 @@ TINY_DEFAULTS = dict(
 )
 
 
+TINY = "tiny"
+
+
+def is_tiny_model(name: str | None) -> bool:
+    """Whether ``name`` (a --model value) names the tiny test model: "tiny" or "tiny:SEED".
+
+    Only the name is looked at; :func:`parse_tiny` checks that SEED is an integer.
+    """
+    return name is not None and (name == TINY or name.startswith(TINY + ":"))
+
+
 def parse_tiny(name: str) -> int:
     """``"tiny"`` → seed 0, ``"tiny:SEED"`` → SEED."""
     _, _, seed = name.partition(":")
