@@ -35,13 +35,20 @@ def test_calibrate_writes_record(tmp_path, capsys, make_scores):
 
 
 def test_calibrate_too_few_scenarios_warns(tmp_path, capsys, make_scores):
+    import warnings
+
     scores = make_scores(tmp_path / "cal.jsonl", 10)
     out = tmp_path / "calib.json"
-    assert main(["calibrate", str(scores), "--alpha", "0.05", "--out", str(out)]) == 0
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the CLI prints the message itself from cal.full_sets
+        assert main(["calibrate", str(scores), "--alpha", "0.05", "--out", str(out)]) == 0
     rec = json.loads(out.read_text())
     assert rec["full_sets"] is True and rec["delta"] == 0.0 and rec["k"] == 11
     assert "too small" in rec["empty_warning"] or "too few" in rec["empty_warning"]
-    assert "cofine: warning:" in capsys.readouterr().err
+    assert (
+        "cofine: warning: calibration set of D=10 scenarios is too small for 1-alpha=0.95 (k=11 > D): delta = 0, "
+        "every prediction set is the full action set; use at least 19 calibration scenarios"
+    ) in capsys.readouterr().err
 
 
 def test_calibration_record_without_scores_file_carries_training_fields(tmp_path):

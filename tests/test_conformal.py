@@ -10,10 +10,11 @@ import pytest
 
 from cofine.conformal import (
     Calibration,
-    FullSetsWarning,
     calibrate,
+    calibrate_scores,
     conformal_quantile,
     conformal_rank,
+    full_sets_message,
     nonconformity,
     prediction_sets,
 )
@@ -61,12 +62,19 @@ def test_calibrate_known_delta(alpha, k, delta):
     assert cal.qhat == pytest.approx(1 - delta)
 
 
-def test_k_greater_than_d_warns_and_gives_full_sets():
-    with pytest.warns(FullSetsWarning, match="too small"):
+def test_k_greater_than_d_flags_full_sets_without_warning():
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a pure function: the flag is the result, callers tell the user
         cal = calibrate(*CAL, 0.1)  # ceil(5 * 0.9) = 5 > 4
+        assert calibrate_scores(np.array([0.5, 0.6]), 0.05).full_sets
     assert cal.full_sets and cal.k == 5 and cal.delta == 0.0 and cal.qhat == 1.0
     sets = prediction_sets(np.vstack(CAL[0]), cal.delta)
     assert sets.all()
+    assert full_sets_message(cal) == (
+        "calibration set of D=4 scenarios is too small for 1-alpha=0.9 (k=5 > D): delta = 0, every "
+        "prediction set is the full action set; use at least 9 calibration scenarios"
+    )
+    assert full_sets_message(calibrate(*CAL, 0.4)) is None
 
 
 def test_float_ceil_edge_cases():

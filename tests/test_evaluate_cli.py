@@ -66,6 +66,19 @@ def test_evaluate_several_alphas(files, capsys):
     assert rows[0]["set_size"] >= rows[1]["set_size"]
 
 
+def test_too_few_calibration_scenarios_are_reported_per_alpha(tmp_path, capsys, make_scores):
+    import warnings
+
+    cal = make_scores(tmp_path / "cal.jsonl", 10, seed=1)
+    val = make_scores(tmp_path / "val.jsonl", 10, seed=2)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # told on stderr from the rows' full_sets, not by a Python warning
+        assert main(["evaluate", str(val), "--cal-scores", str(cal), "--alpha", "0.05", "--alpha", "0.5"]) == 0
+    err = capsys.readouterr().err
+    assert "cofine: warning: D=10 calibration scenarios are too few for 1-alpha=0.95 (k=11 > D): delta = 0, full sets" in err
+    assert "1-alpha=0.5 " not in err and err.count("cofine: warning:") == 1
+
+
 def test_model_mismatch_refused_unless_allowed(tmp_path, capsys, make_scores):
     cal = make_scores(tmp_path / "cal.jsonl", 40, model="tiny:0")
     val = make_scores(tmp_path / "val.jsonl", 20, model="embedded:gemma", seed=3)

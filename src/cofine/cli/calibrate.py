@@ -4,9 +4,8 @@ from __future__ import annotations
 
 import argparse
 import sys
-import warnings
 
-from cofine.conformal import FullSetsWarning, calibrate, calibration_record, check_alpha, write_calibration
+from cofine.conformal import calibrate, calibration_record, check_alpha, full_sets_message, write_calibration
 from cofine.errors import CofineError
 from cofine.io import check_output_file
 from cofine.scores_file import as_arrays, read_scores
@@ -39,11 +38,9 @@ def run(args: argparse.Namespace) -> int:
             f"calibration scores {args.scores} contain no scenarios; score a non-empty calibration set"
         )
     probs, actions, _ = as_arrays(records)
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", FullSetsWarning)
-        cal = calibrate(probs, actions, alpha)
-    for w in caught:
-        print(f"cofine: warning: {w.message}", file=sys.stderr)
+    cal = calibrate(probs, actions, alpha)
+    if cal.full_sets:
+        print(f"cofine: warning: {full_sets_message(cal)}", file=sys.stderr)
     write_calibration(out, calibration_record(cal, header, args.scores), overwrite=args.overwrite)
     print(
         f"calibrated on D={cal.n} scenarios at 1-alpha={1 - alpha:g}: k={cal.k}, qhat={cal.qhat:.6g}, "

@@ -4,11 +4,9 @@ from __future__ import annotations
 
 import argparse
 import sys
-import warnings
 from pathlib import Path
 
 from cofine.conformal import (
-    FullSetsWarning,
     check_alpha,
     evaluate_sets,
     format_table,
@@ -113,12 +111,10 @@ def run(args: argparse.Namespace) -> int:
             "cofine: warning: calibrating and evaluating on the same scores file: coverage is optimistic",
             file=sys.stderr,
         )
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", FullSetsWarning)
-        if args.calibration is not None:
-            rows, source = _rows_from_calibration(args, val, val_header)
-        else:
-            rows, source = _rows_from_cal_scores(args, val, val_header)
+    if args.calibration is not None:
+        rows, source = _rows_from_calibration(args, val, val_header)
+    else:
+        rows, source = _rows_from_cal_scores(args, val, val_header)
     print(f"validation: {args.scores} ({rows[0]['n_scenarios']} scenarios, {rows[0]['n_steps']} steps)")
     print(f"model: {val_header.get('model')}  adapter: {val_header.get('adapter')}")
     print(format_table(rows))

@@ -5,12 +5,12 @@ Pure numpy: this package never imports torch or transformers.
 
 from cofine.conformal.calibration import (
     Calibration,
-    FullSetsWarning,
     calibrate,
     calibrate_scores,
     check_alpha,
     conformal_quantile,
     conformal_rank,
+    full_sets_message,
     nonconformity,
     prediction_sets,
     true_action_scores,
@@ -27,7 +27,6 @@ from cofine.conformal.table import EXTRA_COLUMNS, PAPER_COLUMNS, format_table
 __all__ = [
     "Calibration",
     "EXTRA_COLUMNS",
-    "FullSetsWarning",
     "METRIC_KEYS",
     "PAPER_COLUMNS",
     "calibrate",
@@ -37,6 +36,7 @@ __all__ = [
     "conformal_quantile",
     "conformal_rank",
     "evaluate_sets",
+    "full_sets_message",
     "format_table",
     "identity_mismatch",
     "nonconformity",

@@ -17,13 +17,12 @@ variance they share cancels.
 
 from __future__ import annotations
 
-import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
-from cofine.conformal.calibration import FullSetsWarning, calibrate_scores, true_action_scores
+from cofine.conformal.calibration import calibrate_scores, true_action_scores
 from cofine.errors import CofineError
 
 DIFF_METRICS = ("set_size", "help_rate", "verification_rate", "coverage")
@@ -78,9 +77,7 @@ def _metrics(stats: np.ndarray, weights: np.ndarray) -> dict[str, float]:
 
 
 def _delta(conformity: np.ndarray, counts: np.ndarray, alpha: float) -> float:
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", FullSetsWarning)  # a full-set replicate is a legitimate draw
-        return calibrate_scores(np.repeat(conformity, counts), alpha).delta
+    return calibrate_scores(np.repeat(conformity, counts), alpha).delta  # a full-set draw gives δ = 0
 
 
 def paired_difference_ci(

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import warnings
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 
@@ -14,10 +13,6 @@ from cofine.errors import CofineError
 
 # (D+1)(1-α) within this of an integer counts as that integer: 10*(1-0.7) = 3.0000000000000004 must give k=3
 _CEIL_TOL = 1e-9
-
-
-class FullSetsWarning(UserWarning):
-    """k = ⌈(D+1)(1−α)⌉ > D: the calibration set is too small for 1−α, so δ = 0 and every set is all of A."""
 
 
 def check_alpha(alpha: float) -> float:
@@ -138,7 +133,8 @@ def calibrate_scores(conformity: np.ndarray, alpha: float) -> Calibration:
     """Algorithm 1 lines 3–4 from conformity scores sᵢ = min_t g(τᵢ(t)|ℓᵢ(t)) = 1 − r̄ᵢ, shape (D,).
 
     δ is taken exactly as the sᵢ at rank k (not as 1 − (1 − sᵢ), which can round above sᵢ and drop that
-    scenario's true action from its own set). Warns (FullSetsWarning) and returns δ = 0 when k > D.
+    scenario's true action from its own set). When k > D it returns δ = 0 with ``full_sets=True``
+    (no warning: callers that must tell the user print :func:`full_sets_message`).
     """
     alpha = check_alpha(alpha)
     s = np.asarray(conformity, dtype=np.float64)  # (D,)
@@ -149,16 +145,20 @@ def calibrate_scores(conformity: np.ndarray, alpha: float) -> Calibration:
         )
     qhat, k = conformal_quantile(1.0 - s, alpha)
     if k > n:
-        warnings.warn(
-            f"calibration set of D={n} scenarios is too small for 1-alpha={1 - alpha:g} "
-            f"(k={k} > D): delta = 0, every prediction set is the full action set; use at least "
-            f"{min_calibration_size(alpha)} calibration scenarios",
-            FullSetsWarning,
-            stacklevel=3,
-        )
         return Calibration(alpha=alpha, delta=0.0, qhat=1.0, k=k, n=n, full_sets=True)
     delta = float(-np.partition(-s, k - 1)[k - 1])  # k-th largest s = k-th smallest r̄, mapped exactly
     return Calibration(alpha=alpha, delta=delta, qhat=qhat, k=k, n=n, full_sets=False)
+
+
+def full_sets_message(cal: Calibration) -> str | None:
+    """Why every prediction set of ``cal`` is the full action set (k > D), in words; None when it is not."""
+    if not cal.full_sets:
+        return None
+    return (
+        f"calibration set of D={cal.n} scenarios is too small for 1-alpha={1 - cal.alpha:g} "
+        f"(k={cal.k} > D): delta = 0, every prediction set is the full action set; use at least "
+        f"{min_calibration_size(cal.alpha)} calibration scenarios"
+    )
 
 
 def prediction_sets(probs: np.ndarray, delta: float) -> np.ndarray:

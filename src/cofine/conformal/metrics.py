@@ -11,13 +11,11 @@ unique), and a helped step whose set lacks τ(t) halts the robot. See docs/confo
 
 from __future__ import annotations
 
-import warnings
 from collections.abc import Sequence
 
 import numpy as np
 
 from cofine.conformal.calibration import (
-    FullSetsWarning,
     _check_lists,
     calibrate_scores,
     prediction_sets,
@@ -129,9 +127,7 @@ def sweep_alphas(
     conformity = true_action_scores(cal_probs, cal_actions)  # (D,), computed once for all α
     rows = []
     for alpha in alphas:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", FullSetsWarning)  # reported per row as full_sets
-            cal = calibrate_scores(conformity, alpha)
+        cal = calibrate_scores(conformity, alpha)  # k > D is reported per row as full_sets
         res = evaluate_sets(val_probs, val_actions, cal.delta, families)
         rows.append(
             {

@@ -14,7 +14,6 @@ import dataclasses
 import math
 import shutil
 import time
-import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -76,7 +75,7 @@ def calibrate_delta(loaded, records: list[dict], cfg: TrainConfig, accel, prefix
 
     The scorer's batch plan does not depend on the number of processes, so δ does not either.
     """
-    from cofine.conformal import FullSetsWarning, calibrate, evaluate_sets
+    from cofine.conformal import calibrate, evaluate_sets
     from cofine.scoring import Scorer, Shard
     from cofine.scoring.prefix import split_of
 
@@ -96,9 +95,7 @@ def calibrate_delta(loaded, records: list[dict], cfg: TrainConfig, accel, prefix
     probs = scorer.score_dataset(records, cfg.data.style)  # list of (H_i, 6)
     loaded.model.train(was_training)
     actions = [np.asarray(r["actions"]) for r in records]
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", FullSetsWarning)
-        cal = calibrate(probs, actions, cfg.conformal.alpha)
+    cal = calibrate(probs, actions, cfg.conformal.alpha)  # k > D: _setup already warned (warn_small_cal)
     metrics = evaluate_sets(probs, actions, cal.delta)
     return cal, {k: metrics[k] for k in CAL_KEYS}
 
