@@ -204,3 +204,17 @@ def test_embedded_model_gives_valid_probabilities(embedded):
     assert probs.shape == (2, 6) and np.all(probs >= 0)
     np.testing.assert_allclose(probs.sum(axis=1), 1.0, atol=1e-5)
     assert probs.max() < 1.0 and np.abs(probs[0] - probs[1]).max() > 1e-4
+
+
+def test_embedded_dir_converts_only_without_the_cache_marker(tmp_path, monkeypatch):
+    from cofine.scoring import gguf
+
+    monkeypatch.setenv("COFINE_CACHE", str(tmp_path))
+    name, sha = gguf.embedded_name_sha()
+    target = tmp_path / "models" / f"{name}-{sha[:12]}"
+    calls = []
+    monkeypatch.setattr(gguf, "_convert_gguf", lambda t, s: calls.append((t, s)))
+    assert gguf.cache_root() == tmp_path and gguf.embedded_dir() == target and calls == [(target, sha)]
+    target.mkdir(parents=True)
+    (target / gguf.CACHE_MARKER).write_text("{}")
+    assert gguf.embedded_dir() == target and len(calls) == 1  # a marked folder is used as it is

@@ -4,15 +4,13 @@ The only stage that runs the language model for inference; training reuses ``opt
 """
 
 from cofine.scoring.device import cpu_supports_bf16, resolve_device, resolve_dtype
+from cofine.scoring.gguf import cache_root, embedded_dir, embedded_identity
 from cofine.scoring.models import (
     ADAPTER_META,
     EMBEDDED,
     LoadedModel,
-    cache_root,
     check_model,
     check_option_tokens,
-    embedded_dir,
-    embedded_identity,
     embedded_tokenizer,
     load_model,
 )
