@@ -28,7 +28,9 @@ def check_alpha(alpha: float) -> float:
     return a
 
 
-def _check_lists(probs_list: Sequence[np.ndarray], actions_list: Sequence[np.ndarray]) -> None:
+def check_score_lists(probs_list: Sequence[np.ndarray], actions_list: Sequence[np.ndarray]) -> None:
+    """One (H_i, 6) score table per scenario and one action sequence of length H_i ≥ 1 for each, else
+    CofineError naming the first scenario that does not fit."""
     if len(probs_list) != len(actions_list):
         raise CofineError(
             f"{len(probs_list)} score tables but {len(actions_list)} action sequences; they must match"
@@ -43,7 +45,7 @@ def _check_lists(probs_list: Sequence[np.ndarray], actions_list: Sequence[np.nda
 
 def true_action_scores(probs_list: Sequence[np.ndarray], actions_list: Sequence[np.ndarray]) -> np.ndarray:
     """min_t g(τᵢ(t) | ℓᵢ(t)) for every scenario i — the conformity score inside eq. 2. Returns (D,)."""
-    _check_lists(probs_list, actions_list)
+    check_score_lists(probs_list, actions_list)
     if not probs_list:
         return np.zeros(0)
     probs = np.concatenate([np.asarray(p, dtype=np.float64) for p in probs_list])  # (N, 6)

@@ -16,8 +16,8 @@ from collections.abc import Sequence
 import numpy as np
 
 from cofine.conformal.calibration import (
-    _check_lists,
     calibrate_scores,
+    check_score_lists,
     prediction_sets,
     true_action_scores,
 )
@@ -85,7 +85,7 @@ def evaluate_sets(
     - empty_step_rate / empty_scenario_rate: C(t) = ∅ (the robot halts; counted as a miss by coverage)
     With ``families`` (one per scenario) the result has ``per_family``: {family: same metrics}.
     """
-    _check_lists(probs_list, actions_list)
+    check_score_lists(probs_list, actions_list)
     if not probs_list:
         raise CofineError(
             "the validation set is empty; score a validation dataset with at least one scenario"

@@ -62,16 +62,6 @@ def answer_logits(
     return logits
 
 
-def prefix_option_logits(
-    model: torch.nn.Module, hidden: torch.Tensor, attention_mask: torch.Tensor, option_ids: torch.Tensor, split: int
-) -> torch.Tensor:
-    """``option_logits`` from cached hidden states h_N (B, T, H) entering layer ``split``: runs layers
-    split..L−1 only (cofine.scoring.prefix). Equals ``option_logits`` on the tokens up to rounding."""
-    from cofine.scoring.prefix import top_hidden
-
-    return answer_logits(model, top_hidden(model, hidden, attention_mask, split), attention_mask, option_ids)
-
-
 def encode_prompts(tokenizer, prompts: Sequence[str], answer_prefix: str = " ") -> list[list[int]]:
     """Token ids of ``prompt + answer_prefix`` for each prompt (the tokenizer adds BOS)."""
     if not prompts:

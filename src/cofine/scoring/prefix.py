@@ -32,6 +32,7 @@ from torch import nn
 
 from cofine.errors import CofineError
 from cofine.io import atomic_open, atomic_write_text
+from cofine.scoring.options import answer_logits, length_batches, pad_batch
 
 MANIFEST = "MANIFEST.json"
 SCHEMA = 1
@@ -99,6 +100,14 @@ def top_hidden(model: nn.Module, hidden: torch.Tensor, attention_mask: torch.Ten
     with skipped(model, 0, split):
         out = model.get_decoder()(inputs_embeds=hidden, attention_mask=attention_mask, use_cache=False)
     return out.last_hidden_state
+
+
+def prefix_option_logits(
+    model: torch.nn.Module, hidden: torch.Tensor, attention_mask: torch.Tensor, option_ids: torch.Tensor, split: int
+) -> torch.Tensor:
+    """``option_logits`` from cached hidden states h_N (B, T, H) entering layer ``split``: runs layers
+    split..L−1 only (module docstring). Equals ``option_logits`` on the tokens up to rounding."""
+    return answer_logits(model, top_hidden(model, hidden, attention_mask, split), attention_mask, option_ids)
 
 
 def pad_hidden(rows: Sequence[torch.Tensor], device: torch.device | str | None = None) -> tuple[torch.Tensor, torch.Tensor]:
@@ -223,8 +232,6 @@ class PrefixCache:
         flush: bool = True,
     ) -> list[torch.Tensor]:
         """h_N (T_i, H) of every token list, computing the missing ones in length-sorted batches."""
-        from cofine.scoring.options import length_batches, pad_batch
-
         todo = sorted({tokens_key(s): i for i, s in enumerate(seqs) if self.get(s) is None}.values())
         if todo:
             batches = length_batches([len(seqs[i]) for i in todo], batch_size, max_tokens)

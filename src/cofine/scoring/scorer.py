@@ -25,9 +25,14 @@ from cofine.scoring.options import (
     length_batches,
     option_logits,
     pad_batch,
+)
+from cofine.scoring.prefix import (
+    PrefixCache,
+    check_adapter_split,
+    open_prefix_cache,
+    pad_hidden,
     prefix_option_logits,
 )
-from cofine.scoring.prefix import PrefixCache, check_adapter_split, open_prefix_cache, pad_hidden
 from cofine.scoring.shard import Shard, common_keys, gather_rows
 
 # padded tokens per batch when not given: on CPU the elementwise ops (RMSNorm, GELU, RoPE) are

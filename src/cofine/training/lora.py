@@ -129,7 +129,7 @@ class OptionHead(nn.Module):
 
     def forward(self, inputs: torch.Tensor, attention_mask: torch.Tensor) -> torch.Tensor:
         from cofine.scoring import option_logits
-        from cofine.scoring.options import prefix_option_logits
+        from cofine.scoring.prefix import prefix_option_logits
 
         if self.split:
             return prefix_option_logits(self.model, inputs, attention_mask, self.option_ids, self.split)  # (B, 6)
