@@ -8,10 +8,11 @@ from pathlib import Path
 import pytest
 
 from cofine.cli.main import main
+from cofine.config import diff_keys
 from cofine.errors import CofineError
 from cofine.experiments import load_experiment_config, presets
-from cofine.experiments.config import diff_keys, resolve_model
 from cofine.experiments.stages import train_overrides
+from cofine.scoring.models import resolve_model
 
 PRESETS = ("smoke", "quick", "cpu", "paper")
 

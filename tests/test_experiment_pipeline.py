@@ -13,8 +13,8 @@ import pytest
 
 from cofine.errors import CofineError
 from cofine.experiments import load_experiment_config, plan_subruns, run_experiment
-from cofine.experiments.runner import is_disk_full
-from cofine.io import atomic_write_json, write_jsonl
+from cofine.experiments.sweep import Progress, SubRun, run_sweep
+from cofine.io import atomic_write_json, is_disk_full, write_jsonl
 from cofine.scores_file import write_scores
 
 FAMS = ("GoTo", "PickUp", "PickUpThenGoTo", "PutNext")
@@ -22,11 +22,24 @@ BOOST = {"pretrained": 0.0, "ua": 3.0, "ui": 0.2, "cofine": 3.6}
 
 
 class FakeStages:
-    """Stands in for envs/training/scoring: synthetic scenarios, logs and scores (better for CoFine)."""
+    """Stands in for envs/training/scoring (every member of ``sweep.Stages``): synthetic scenarios, logs
+    and scores (better for CoFine)."""
 
     def __init__(self, fail_on: str | None = None, exc: BaseException | None = None):
         self.calls: list[str] = []
         self.fail_on, self.exc = fail_on, exc
+
+    def check(self, subruns, out: Path) -> None:
+        assert all(sr.kind in ("data", "train", "score") for sr in subruns)
+
+    def worker_init(self) -> None:
+        pass
+
+    def train_steps(self, spec: dict, out: Path) -> tuple[int, int]:
+        return 4, 2
+
+    def machine(self) -> str:
+        return "fake machine"
 
     def __call__(self, sr, out: Path) -> dict:
         self.calls.append(sr.key)
@@ -55,9 +68,7 @@ class FakeStages:
     def score(self, sr, out):
         from cofine.io import read_jsonl
 
-        method = sr.meta.get("method", "pretrained")
-        lam = sr.meta.get("lambda") or 0.0
-        seed = sr.meta.get("seed") or 0
+        method, lam, seed = sr.model.method, sr.model.lam or 0.0, sr.model.seed or 0
         for split in sr.spec["splits"]:
             rng = np.random.default_rng([seed, zlib.crc32(split.encode()), int(100 * lam)])
             recs = []
@@ -206,9 +217,6 @@ def test_parallel_sweep_names_the_subruns_of_a_dead_worker_and_resumes_with_othe
 
 
 def test_parallel_plan_with_a_dependency_cycle_is_refused(tmp_path):
-    from cofine.experiments.plan import SubRun
-    from cofine.experiments.runner import run_plan
-
     subs = [
         SubRun("data", "a", {"n": 1}, ("data/c",)),
         SubRun("data", "b", {"n": 1}, ("data/a",)),
@@ -217,7 +225,7 @@ def test_parallel_plan_with_a_dependency_cycle_is_refused(tmp_path):
     ]
     (tmp_path / "data").mkdir()
     with pytest.raises(CofineError, match="data/a, data/b, data/c wait on each other"):
-        run_plan(subs, tmp_path, FakeStages(), progress=False, parallel=2)
+        run_sweep(subs, tmp_path, FakeStages(), parallel=2)
     assert (tmp_path / "done" / "data-d.json").is_file()  # what could run, ran
 
 
@@ -256,9 +264,6 @@ class BreakingPool:
 def test_a_pool_broken_at_submit_or_at_result_names_the_lost_subruns_and_keeps_the_finished(tmp_path, monkeypatch, how):
     import concurrent.futures
 
-    from cofine.experiments.plan import SubRun
-    from cofine.experiments.runner import run_plan
-
     # parallel=2: a and b are submitted together; a finishes, b's worker dies; the break shows at c's
     # submit ("break", the CI race: the pool is marked broken before b's future is seen) or at b's result
     monkeypatch.setattr(BreakingPool, "plan", {2: "hang", 3: "break"} if how == "break" else {2: "broken"})
@@ -266,7 +271,7 @@ def test_a_pool_broken_at_submit_or_at_result_names_the_lost_subruns_and_keeps_t
     subs = [SubRun("data", n, {"n": 1}) for n in ("a", "b", "c", "d")]
     (tmp_path / "data").mkdir()
     with pytest.raises(CofineError, match=r"worker process died while running data/b \(.*same command again"):
-        run_plan(subs, tmp_path, FakeStages(), progress=False, parallel=2)
+        run_sweep(subs, tmp_path, FakeStages(), parallel=2)
     assert (tmp_path / "done" / "data-a.json").is_file()
 
 
@@ -298,7 +303,7 @@ def test_corrupt_experiment_state_is_refused_and_kept(tmp_path):
     out = tmp_path / "exp"
     run_experiment(_cfg(), out, stages=FakeStages())
     (out / "experiment.json").write_text('{"kind": "cofine-exp')
-    with pytest.raises(CofineError, match=r"experiment.json is unreadable .*restore it, or pass a new --out"):
+    with pytest.raises(CofineError, match=r"experiment.json is not valid JSON .*restore it, or pass a new --out"):
         run_experiment(_cfg(), out, stages=FakeStages())
     assert (out / "experiment.json").read_text() == '{"kind": "cofine-exp'
 
@@ -361,29 +366,25 @@ def test_disk_full_while_writing_the_report_names_the_fix(tmp_path, monkeypatch)
     assert any((out / "done").iterdir())
 
 
-def test_parallel_eta_counts_every_unfinished_subrun_and_the_rest_of_the_running_ones(tmp_path, monkeypatch):
-    import io
-
-    from cofine.experiments import runner
-    from cofine.experiments.plan import SubRun
+def test_eta_is_measured_per_class_counts_every_unfinished_subrun_and_the_rest_of_the_running_ones(monkeypatch):
+    from cofine.experiments import sweep
 
     clock = [1000.0]
-    monkeypatch.setattr(runner.time, "monotonic", lambda: clock[0])
-    a = SubRun("train", "a", {}, (), est_s=100.0)
-    b = SubRun("score", "a", {}, ("train/a",), est_s=50.0)
-    c = SubRun("train", "c", {}, (), est_s=100.0)
-    prog = runner.Progress([a, b, c], tmp_path, stream=io.StringIO(), parallel=2)
-    prog.line(1, a, "started", started=True)
-    prog.line(3, c, "started", started=True)  # c starts before b (b waits on a): b still counts
-    assert prog.eta() == pytest.approx((100 + 50 + 100) / 2)
-    clock[0] += 40.0  # a and c have run 40 s of their 100 s
-    assert prog.eta() == pytest.approx((60 + 50 + 60) / 2)
-    runner.atomic_write_json(runner.marker_path(tmp_path, a), {"spec": {}})
-    prog.record(a, 40.0)  # train ran at 0.4× its estimate: c's cost is 40 s (all run), score (not run yet)
-    assert prog.eta() == pytest.approx((0.4 * 50 + 0.0) / 2)  # gets the overall ratio 0.4
-    # before anything is timed, a-priori (one-at-a-time) costs are divided by the measured gain, not by P
-    slow = runner.Progress([a, b, c], tmp_path / "other", stream=io.StringIO(), parallel=2, gain=1.6)
-    assert slow.eta() == pytest.approx((100 + 50 + 100) / 1.6)
+    monkeypatch.setattr(sweep.time, "monotonic", lambda: clock[0])
+    a, c = SubRun("train", "a", {}), SubRun("train", "c", {})
+    b = SubRun("score", "a", {}, ("train/a",))
+    d = SubRun("train", "d", {})
+    prog = Progress([a, b, c, d], parallel=2, stream=False)
+    assert prog.eta() == (0.0, ["score", "train"])  # nothing timed: no figure, the classes are named
+    prog.say(1, a, "started")
+    prog.say(3, c, "started")  # c starts before b (b waits on a)
+    clock[0] += 40.0
+    prog.record(a, 40.0)  # one train took 40 s: c (40 s in) has 0 left, d 40 s; score not timed yet
+    assert prog.eta() == (pytest.approx(40.0 / 2), ["score"])
+    prog.record(SubRun("score", "x", {}), 10.0)
+    assert prog.eta() == (pytest.approx((40.0 + 10.0) / 2), [])
+    clock[0] += 5.0  # c runs past the mean: never negative
+    assert prog.eta()[0] == pytest.approx((40.0 + 10.0) / 2)
 
 
 def test_invocation_history_keeps_the_wall_clock_of_the_runs_that_ran_subruns(tmp_path, capsys):
@@ -401,4 +402,7 @@ def test_invocation_history_keeps_the_wall_clock_of_the_runs_that_ran_subruns(tm
     (out / "invocations.json").write_text("{not json")  # a finished sweep never fails over its history
     fourth = run_experiment(_cfg(), out, stages=FakeStages())
     assert [h["n_ran"] for h in fourth["run"]["invocations"]] == [0]
-    assert "unreadable; starting a new wall-clock history" in capsys.readouterr().err
+    assert "invocations.json is not valid JSON" in capsys.readouterr().err.replace("\n", " ")
+    (out / "invocations.json").write_text('{"other": 1}')
+    run_experiment(_cfg(), out, stages=FakeStages())
+    assert "invocations.json lacks the invocation fields; starting a new wall-clock history" in capsys.readouterr().err

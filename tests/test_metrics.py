@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cofine.conformal import calibrate, evaluate_sets, format_table, sweep_alphas
+from cofine.cli.evaluate import text_table
+from cofine.conformal import calibrate, evaluate_sets, sweep_alphas
 from cofine.errors import CofineError
 
 Z = [0.0, 0.0, 0.0]
@@ -99,7 +100,7 @@ def test_sweep_coverage_monotone_in_alpha():
 
 def test_format_table_layout():
     rows = sweep_alphas(PROBS, ACTS, PROBS, ACTS, [0.4], families=None)
-    text = format_table(rows)
+    text = text_table(rows)
     header, rule, line = text.splitlines()
     for col in ("1−α", "Set Size ↓", "Help Rate ↓", "Coverage", "Verification Rate ↑", "Top-1", "Empty"):
         assert col in header
@@ -107,5 +108,5 @@ def test_format_table_layout():
     r = rows[0]
     assert line.split()[0] == "0.6"
     assert f"{r['set_size']:.3f}" in line and f"{100 * r['coverage']:.1f}%" in line
-    labelled = format_table([{**r, "method": "UA"}], label_key="method")
+    labelled = text_table([{**r, "method": "UA"}], label_key="method")
     assert "Method" in labelled.splitlines()[0] and "UA" in labelled.splitlines()[2]

@@ -6,8 +6,17 @@ from pathlib import Path
 
 from cofine.config import to_dict
 from cofine.experiments import ExperimentConfig
-from cofine.experiments.analysis import aggregate, build_tables
+from cofine.experiments.analysis import Analysis, aggregate, build_tables
 from cofine.experiments.report import render_report, write_report
+from cofine.experiments.sweep import Group
+
+GROUPS = {Group("ua"): ["ua-l0-s0"], Group("ui"): ["ui-s0"], Group("cofine", 0.1): ["cofine-l0.1-s0"]}
+
+
+def _numbers(models: dict) -> dict:
+    """The models, groups and tables entries of a results.json, from hand-made per-model metrics."""
+    agg = aggregate(models, {g: n for g, n in GROUPS.items() if n[0] in models}, "std")
+    return Analysis(models, agg, build_tables(agg, 0.95, [0.85, 0.9, 0.96], 0.1)).to_json()
 
 
 def _model(help_rate, ood=True):
@@ -33,8 +42,6 @@ def _model(help_rate, ood=True):
 def _results(ood=True):
     cfg = ExperimentConfig(name="t")
     models = {"ua-l0-s0": _model(0.2, ood), "ui-s0": _model(0.9, ood), "cofine-l0.1-s0": _model(0.1, ood)}
-    groups = {"ua": ["ua-l0-s0"], "ui": ["ui-s0"], "cofine-l0.1": ["cofine-l0.1-s0"]}
-    agg = aggregate(models, groups, "std")
     run = {
         "command": "cofine experiment t",
         "date": "2026-01-01T00:00:00+00:00",
@@ -49,12 +56,17 @@ def _results(ood=True):
             "score/ua-l0-s0": {"elapsed_s": 3.0, "ran": False},
         },
     }
-    return {
-        "config": to_dict(cfg),
-        "run": run,
-        "tables": build_tables(agg, 0.95, [0.85, 0.9, 0.96], 0.1),
-        "groups": agg,
-    }
+    return {"config": to_dict(cfg), "run": run, **_numbers(models)}
+
+
+def _readme_script():
+    """scripts/readme_results.py as a module (it writes the README's results block)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("readme_results", Path(__file__).parents[1] / "scripts/readme_results.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
 
 
 def test_report_has_tables_figures_and_appendices(tmp_path):
@@ -91,12 +103,10 @@ def test_report_without_ood_has_no_table4(tmp_path):
 
 def test_readme_block_comes_from_results_and_replaces_only_the_block():
     from cofine.errors import CofineError
-    from cofine.experiments.report import (
-        README_BEGIN,
-        README_END,
-        render_readme_results,
-        replace_readme_block,
-    )
+
+    mod = _readme_script()
+    README_BEGIN, README_END = mod.README_BEGIN, mod.README_END
+    render_readme_results, replace_readme_block = mod.render_readme_results, mod.replace_readme_block
 
     res = _results()
     block = render_readme_results(res, "runs/x")
@@ -131,13 +141,10 @@ def test_readme_block_comes_from_results_and_replaces_only_the_block():
 
 
 def test_readme_results_script_writes_block_and_refuses_missing_run(tmp_path, capsys):
-    import importlib.util
     import json
 
-    spec = importlib.util.spec_from_file_location("readme_results", Path("scripts/readme_results.py"))
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    from cofine.experiments.report import README_BEGIN, README_END
+    mod = _readme_script()
+    README_BEGIN, README_END = mod.README_BEGIN, mod.README_END
 
     run = tmp_path / "run"
     run.mkdir()
@@ -173,15 +180,15 @@ def test_alpha_grid_past_the_calibration_size_is_flagged_full_in_curve_plot_and_
     m = analysis.evaluate_model(tmp_path, [0.8], [0.5, 0.8, 0.9], 0.8)
     assert m["curve"]["full_sets"] == [False, False, True]
     assert m["curve"]["val"]["set_size"][2] == 6.0 and m["curve"]["val"]["set_size"][1] < 6.0
-    agg = analysis.aggregate({"a": m, "b": m}, {"ua": ["a", "b"]}, "std")
-    assert agg["ua"]["curve"]["full_sets"] == [False, False, True]
+    agg = analysis.aggregate({"a": m, "b": m}, {Group("ua"): ["a", "b"]}, "std")
+    assert agg[Group("ua")].curve["full_sets"] == [False, False, True]
     assert plot_alpha_curves(agg, tmp_path / "curves.png", 0.8).stat().st_size > 1000
     from cofine.experiments.report import _full_sets_note
 
     assert "From 1−α = 90 % on (hatched), k = ⌈(D+1)(1−α)⌉ exceeds" in _full_sets_note(agg)
-    assert _full_sets_note(analysis.aggregate({"a": m}, {"ua": ["a"]}, "std")) != ""
+    assert _full_sets_note(analysis.aggregate({"a": m}, {Group("ua"): ["a"]}, "std")) != ""
     m["curve"]["full_sets"] = [False] * 3
-    assert _full_sets_note(analysis.aggregate({"a": m}, {"ua": ["a"]}, "std")) == ""
+    assert _full_sets_note(analysis.aggregate({"a": m}, {Group("ua"): ["a"]}, "std")) == ""
 
 
 def test_table_rows_at_a_level_with_k_above_d_are_marked_and_explained():
@@ -191,7 +198,7 @@ def test_table_rows_at_a_level_with_k_above_d_are_marked_and_explained():
     for m in models.values():
         m["levels"] = {k: dict(v) for k, v in m["levels"].items()}
         m["levels"]["0.96"]["full_sets"] = True  # as if D were too small for 1−α = 0.96
-    agg = aggregate(models, {"ua": ["ua-l0-s0"], "cofine-l0.1": ["cofine-l0.1-s0"]}, "std")
+    agg = aggregate(models, {Group("ua"): ["ua-l0-s0"], Group("cofine", 0.1): ["cofine-l0.1-s0"]}, "std")
     tables = build_tables(agg, 0.95, [0.85, 0.96], 0.1)
     t2 = render_table("table2", tables["table2"], 0.95)
     assert "| 96% | UA † |" in t2 and "|  | Ours † |" in t2 and "| 85% | UA |" in t2
@@ -215,9 +222,7 @@ def test_comparison_with_the_paper_files_each_finding_by_the_runs_numbers():
         m["levels"] = {k: {**v, "val": {**v["val"], "coverage": 0.90}} for k, v in m["levels"].items()}
         m["argmax_counts"] = {"val": [0, 0, 100, 0, 0, 0]}
         m["expert_counts"] = {"val": [20, 20, 57, 3, 0, 0]}
-    groups = {"ua": ["ua-l0-s0"], "ui": ["ui-s0"], "cofine-l0.1": ["cofine-l0.1-s0"]}
-    agg = aggregate(res_models, groups, "std")
-    res2 = {**res, "groups": agg, "models": res_models, "tables": build_tables(agg, 0.95, [0.85, 0.9, 0.96], 0.1)}
+    res2 = {**res, **_numbers(res_models)}
     agree, differ, why = compare_with_paper(res2)
     text = " ".join(differ)
     assert "CoFine's sets are not smaller than UA's at 1−α = 0.95 (Table 1): +9.09 % (one seed)" in text

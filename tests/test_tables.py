@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 
 from cofine.experiments.analysis import aggregate, build_tables, rel_change, stats
+from cofine.experiments.sweep import Group
 from cofine.experiments.tables import fmt_cell, fmt_rel, render_table
 
 
@@ -34,7 +35,7 @@ def test_relative_change_matches_the_papers_table1():
 
 def test_cells_spread_and_bold():
     st = stats([1.100, 1.118], "std")
-    assert st["mean"] == pytest.approx(1.109) and st["std"] == pytest.approx(0.012728, abs=1e-5)
+    assert st.mean == pytest.approx(1.109) and st.std == pytest.approx(0.012728, abs=1e-5)
     # set size: lower is better -> bold when the change is negative
     assert fmt_cell(st, "size", -2.54, -1, True) == "**1.109** ± 0.013 (-2.54%)"
     hr = stats([0.095, 0.099], "std")
@@ -55,18 +56,18 @@ def test_tables_from_a_hand_made_results_dict():
         "cofine-l0.3-s0": _model(1.120, 0.110, 0.990, 0.47),
     }
     groups = {
-        "pretrained": ["pretrained"],
-        "ua": ["ua-l0-s0", "ua-l0-s1"],
-        "cofine-l0.1": ["cofine-l0.1-s0", "cofine-l0.1-s1"],
-        "cofine-l0.3": ["cofine-l0.3-s0"],
+        Group("pretrained"): ["pretrained"],
+        Group("ua"): ["ua-l0-s0", "ua-l0-s1"],
+        Group("cofine", 0.1): ["cofine-l0.1-s0", "cofine-l0.1-s1"],
+        Group("cofine", 0.3): ["cofine-l0.3-s0"],
     }
     agg = aggregate(models, groups, "std")
     tables = build_tables(agg, 0.95, [0.85], 0.1)
-    t1 = tables["table1"]["rows"]
-    assert [r["label"] for r in t1] == ["Pre-trained", "UA", "Ours (λ=0.1)"]  # no UI group -> no UI row
-    assert t1[2]["rel"]["set_size"] == pytest.approx((1.109 - 1.138) / 1.138 * 100)
-    assert t1[2]["rel"]["help_rate"] == pytest.approx((0.097 - 0.127) / 0.127 * 100)
-    assert t1[0]["rel"] is None and t1[1]["rel"] is None
+    t1 = tables["table1"].rows
+    assert [r.label for r in t1] == ["Pre-trained", "UA", "Ours (λ=0.1)"]  # no UI group -> no UI row
+    assert t1[2].rel["set_size"] == pytest.approx((1.109 - 1.138) / 1.138 * 100)
+    assert t1[2].rel["help_rate"] == pytest.approx((0.097 - 0.127) / 0.127 * 100)
+    assert t1[0].rel is None and t1[1].rel is None
     text = render_table("table1", tables["table1"], 0.95, 400)
     lines = text.splitlines()
     assert lines[0].startswith("**Table 1.** Comparative evaluations using 1−α = 0.95")
@@ -88,9 +89,9 @@ def test_tables_from_a_hand_made_results_dict():
 
 
 def test_family_plot_error_bars_follow_the_spread():
-    from cofine.experiments.plots import _err
+    from cofine.experiments.plots import error_bar
 
-    assert _err(stats([0.40, 0.46, 0.43], "minmax")) == pytest.approx((0.03, 0.03))
-    assert _err(stats([0.40, 0.50, 0.42], "minmax")) == pytest.approx((0.04, 0.06))
-    sd = stats([0.40, 0.50, 0.42], "std")["std"]
-    assert _err(stats([0.40, 0.50, 0.42], "std")) == pytest.approx((sd, sd))
+    assert error_bar(stats([0.40, 0.46, 0.43], "minmax")) == pytest.approx((0.03, 0.03))
+    assert error_bar(stats([0.40, 0.50, 0.42], "minmax")) == pytest.approx((0.04, 0.06))
+    sd = stats([0.40, 0.50, 0.42], "std").std
+    assert error_bar(stats([0.40, 0.50, 0.42], "std")) == pytest.approx((sd, sd))

@@ -40,6 +40,24 @@ def write_error(path: str | Path, e: OSError) -> CofineError:
     return CofineError(f"cannot write {path}: {reason}; {fix}")
 
 
+class DiskFullError(CofineError):
+    """A full disk, already explained to the user (which sub-run, what to do)."""
+
+
+def is_disk_full(exc: BaseException) -> bool:
+    """True if ``exc`` or anything in its cause chain is ENOSPC (also torch/safetensors' wrapped errors)."""
+    seen: set[int] = set()
+    e: BaseException | None = exc
+    while e is not None and id(e) not in seen:
+        seen.add(id(e))
+        if isinstance(e, OSError) and e.errno in (errno.ENOSPC, errno.EDQUOT):
+            return True
+        if "No space left on device" in str(e) or "Disk quota exceeded" in str(e):
+            return True
+        e = e.__cause__ or e.__context__
+    return False
+
+
 def check_output_file(
     path: str | Path, flag: str = "--out", overwrite: bool = False, inputs: Iterable[str | Path | None] = ()
 ) -> Path:

@@ -9,12 +9,12 @@ from pathlib import Path
 from cofine.conformal import (
     check_alpha,
     evaluate_sets,
-    format_table,
     identity_mismatch,
     read_calibration,
     sweep_alphas,
 )
 from cofine.errors import CofineError
+from cofine.experiments.tables import COLUMNS, EXTRA_COLUMNS, Column, fmt_value
 from cofine.io import atomic_write_json, check_output_file, sha256_file, versions
 from cofine.scores_file import as_arrays, read_scores
 
@@ -117,7 +117,7 @@ def run(args: argparse.Namespace) -> int:
         rows, source = _rows_from_cal_scores(args, val, val_header)
     print(f"validation: {args.scores} ({rows[0]['n_scenarios']} scenarios, {rows[0]['n_steps']} steps)")
     print(f"model: {val_header.get('model')}  adapter: {val_header.get('adapter')}")
-    print(format_table(rows))
+    print(text_table(rows))
     if args.per_family:
         for r in rows:
             fam_rows = [
@@ -126,7 +126,7 @@ def run(args: argparse.Namespace) -> int:
             ]
             print(f"\nper family at 1-alpha={r['coverage_target']:g} (delta={r['delta']:.6g}):")
             print(
-                format_table(fam_rows, label_key="family", label_header="Family", show_coverage_target=False)
+                text_table(fam_rows, label_key="family", label_header="Family", show_coverage_target=False)
             )
     if out is not None:
         result = {
@@ -145,3 +145,33 @@ def run(args: argparse.Namespace) -> int:
         atomic_write_json(out, result, overwrite=args.overwrite)
         print(f"-> {out}")
     return 0
+
+
+def text_table(rows: list[dict], columns: tuple[Column, ...] = COLUMNS + EXTRA_COLUMNS,
+               label_key: str | None = None, label_header: str = "Method", show_coverage_target: bool = True) -> str:
+    """Metric rows (dicts from ``conformal.evaluate_sets`` / ``sweep_alphas``) as an aligned text table
+    for the terminal: ``1−α`` (from "coverage_target" or "alpha") if ``show_coverage_target``, then
+    ``row[label_key]`` if given, then ``columns``."""
+    headers: list[str] = []
+    cells: list[list[str]] = [[] for _ in rows]
+    if show_coverage_target:
+        headers.append("1−α")
+        for r, row in zip(cells, rows, strict=True):
+            target = row.get("coverage_target")
+            if target is None and row.get("alpha") is not None:
+                target = 1.0 - float(row["alpha"])
+            r.append("-" if target is None else f"{float(target):.3g}")
+    if label_key is not None:
+        headers.append(label_header)
+        for r, row in zip(cells, rows, strict=True):
+            r.append(str(row.get(label_key, "")))
+    for key, header, kind, _ in columns:
+        headers.append(header)
+        for r, row in zip(cells, rows, strict=True):
+            r.append(fmt_value(row.get(key), kind))
+    widths = [max([len(h)] + [len(r[i]) for r in cells]) for i, h in enumerate(headers)]
+
+    def line(items: list[str]) -> str:
+        return "  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(items, widths, strict=True)))
+
+    return "\n".join([line(headers), "  ".join("-" * w for w in widths), *(line(r) for r in cells)])

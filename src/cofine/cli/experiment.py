@@ -54,30 +54,26 @@ def _split(args: argparse.Namespace) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from cofine.experiments import load_experiment_config, render_table, run_experiment
-    from cofine.experiments.config import resolve_model
-    from cofine.experiments.plan import plan_subruns
+    from cofine.experiments import load_experiment_config, plan_subruns, render_table, run_experiment
+    from cofine.scoring.models import resolve_model
 
     _split(args)
     cfg = load_experiment_config(args.config, args.overrides)
     out = Path(args.out) if args.out else Path("runs") / "experiments" / cfg.name
     if args.plan:
         from cofine.experiments.stages import RealStages
+        from cofine.experiments.sweep import plan_lines
 
         model, note = resolve_model(cfg.model, cfg.fallback_model)
-        stages = RealStages(cfg)
-        subs = plan_subruns(cfg, model, stages.speed, lambda spec: stages.train_steps(spec, out))
-        for i, sr in enumerate(subs, 1):
-            print(f"{i:>3}. {sr.key:<28} ~{sr.est_s / 60:6.1f} min")
-        total = sum(s.est_s for s in subs) / stages.speed.get("parallel_gain", 1.0)
-        at_once = f", {cfg.runtime.parallel} sub-runs at a time" if cfg.runtime.parallel > 1 else ""
-        print(f"total ~{total / 60:.0f} min (a-priori estimate{at_once}){' - ' + note if note else ''}")
+        subs = plan_subruns(cfg, model)
+        print("\n".join(plan_lines(subs, cfg, RealStages(cfg), out)) + (f" - {note}" if note else ""))
         return 0
     parts = ["cofine", "experiment", args.config, *(["--out", args.out] if args.out else []), *args.overrides]
     command = " ".join(shlex.quote(a) for a in parts)
     results = run_experiment(cfg, out, command=command)
-    t1 = results["tables"]["table1"]
+    from cofine.experiments.analysis import Analysis
+
     print()
-    print(render_table("table1", t1, cfg.eval.coverage, cfg.data.n_val))
+    print(render_table("table1", Analysis.from_json(results).tables["table1"], cfg.eval.coverage, cfg.data.n_val))
     print(f"report: {out / 'REPORT.md'}  (all numbers: {out / 'results.json'})")
     return 0

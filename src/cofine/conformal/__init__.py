@@ -22,13 +22,10 @@ from cofine.conformal.calibration_file import (
     write_calibration,
 )
 from cofine.conformal.metrics import METRIC_KEYS, evaluate_sets, sweep_alphas
-from cofine.conformal.table import EXTRA_COLUMNS, PAPER_COLUMNS, format_table
 
 __all__ = [
     "Calibration",
-    "EXTRA_COLUMNS",
     "METRIC_KEYS",
-    "PAPER_COLUMNS",
     "calibrate",
     "calibrate_scores",
     "calibration_record",
@@ -37,7 +34,6 @@ __all__ = [
     "conformal_rank",
     "evaluate_sets",
     "full_sets_message",
-    "format_table",
     "identity_mismatch",
     "nonconformity",
     "prediction_sets",

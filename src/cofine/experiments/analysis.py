@@ -3,14 +3,15 @@
 Each model is calibrated on its own M_cal scores (Algorithm 1) at each coverage level 1−α and evaluated on
 the validation scores of D (Tables 1–3) and of D′ (Table 4) with the §4.1 metrics of ``cofine.conformal``.
 Models of one group (same method and λ, different seeds) are then aggregated: mean, spread, relative change
-against UA in percent, as the paper prints it. Pure numpy.
+against UA in percent, as the paper prints it. Pure numpy. What it hands on is typed: :class:`Analysis`
+(models, ``GroupResult`` per :class:`Group`, ``Table`` of :class:`Row`), serialised to results.json by
+``to_json`` and read back by ``Analysis.from_json``.
 """
 
 from __future__ import annotations
 
-import json
-import warnings
 from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +25,8 @@ from cofine.conformal import (
     sweep_alphas,
     true_action_scores,
 )
+from cofine.experiments.sweep import Group, Model
+from cofine.io import iter_jsonl
 from cofine.scores_file import as_arrays, read_scores
 
 TABLE_METRICS = ("set_size", "help_rate", "coverage", "verification_rate")
@@ -63,9 +66,7 @@ def evaluate_model(
     conformity = true_action_scores(cal_p, cal_a)  # (D,)
     out: dict[str, Any] = {"model": header.get("model"), "adapter": header.get("adapter"), "levels": {}}
     for lvl in sorted(set(levels) | {main_level}):
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # full_sets is recorded in the entry
-            cal = calibrate_scores(conformity, round(1.0 - lvl, 10))
+        cal = calibrate_scores(conformity, round(1.0 - lvl, 10))  # full_sets (k > D) is in the entry
         entry: dict[str, Any] = {**cal.to_dict(), "coverage_target": lvl}
         for split, (_, p, a, f) in evals.items():
             entry[split] = evaluate_sets(p, a, cal.delta, f)
@@ -97,18 +98,23 @@ def evaluate_model(
     return out
 
 
-def stats(values: Sequence[float], spread: str = "std") -> dict:
+@dataclass
+class Stats:
     """Mean over seeds with its spread: sample std (ddof=1; 0 for one seed) and min/max."""
+
+    mean: float
+    std: float
+    min: float
+    max: float
+    n: int
+    values: list[float]
+    spread: str = "std"  # which of the two the tables print: std | minmax
+
+
+def stats(values: Sequence[float], spread: str = "std") -> Stats:
     v = np.asarray(values, dtype=np.float64)
-    return {
-        "mean": float(v.mean()),
-        "std": float(v.std(ddof=1)) if len(v) > 1 else 0.0,
-        "min": float(v.min()),
-        "max": float(v.max()),
-        "n": int(len(v)),
-        "values": [float(x) for x in v],
-        "spread": spread,
-    }
+    return Stats(float(v.mean()), float(v.std(ddof=1)) if len(v) > 1 else 0.0, float(v.min()), float(v.max()),
+                 int(len(v)), [float(x) for x in v], spread)
 
 
 def rel_change(value: float, base: float) -> float | None:
@@ -118,114 +124,129 @@ def rel_change(value: float, base: float) -> float | None:
     return (value - base) / base * 100.0
 
 
-def aggregate(models: dict[str, dict], groups: dict[str, list[str]], spread: str) -> dict:
-    """{group: {level: {split: {metric: stats}}}} plus per-family stats and mean curves."""
-    out: dict[str, Any] = {}
+@dataclass
+class GroupResult:
+    """The models of one group aggregated: ``levels[level_key][split][metric]`` and per-family Stats,
+    the mean α-curves with their min/max band, and the pooled set-size histogram."""
+
+    group: Group
+    models: list[str]
+    levels: dict[str, dict[str, Any]]
+    curve: dict[str, Any]
+    set_size_hist: dict[str, list[int]]
+
+    def cell(self, level: str, split: str) -> dict[str, Any] | None:
+        return self.levels.get(level, {}).get(split)
+
+    def full_sets(self, level: str) -> bool:
+        return bool(self.levels.get(level, {}).get("full_sets", False))
+
+
+@dataclass
+class Row:
+    """One row of Tables 1–4: a group's Stats per metric and its relative change against UA."""
+
+    label: str
+    group: Group
+    n_seeds: int
+    full_sets: bool
+    stats: dict[str, Stats]
+    rel: dict[str, float | None] | None  # None for UA and the pre-trained model
+
+
+@dataclass
+class Table:
+    """Tables 1, 3, 4: ``rows`` at ``coverage_target``; Table 2: one ``blocks`` entry (1−α, rows) per level."""
+
+    split: str
+    coverage_target: float | None = None
+    rows: list[Row] = field(default_factory=list)
+    blocks: list[tuple[float, list[Row]]] = field(default_factory=list)
+    differences: dict | None = None  # Table 1: CoFine − UA with a paired bootstrap interval
+
+    def all_rows(self) -> list[Row]:
+        return self.rows + [r for _, rows in self.blocks for r in rows]
+
+    def by_group(self) -> dict[Group, Row]:
+        return {r.group: r for r in self.rows}
+
+
+def aggregate(models: dict[str, dict], groups: dict[Group, list[str]], spread: str) -> dict[Group, GroupResult]:
+    """Per group: {level: {split: {metric: Stats, "per_family": {family: {metric: Stats}}}}}, curves, hist."""
+    out: dict[Group, GroupResult] = {}
     for g, names in groups.items():
         ms = [models[n] for n in names if n in models]
-        if not ms:
-            continue
-        levels: dict[str, Any] = {}
-        for lk in ms[0]["levels"]:
-            levels[lk] = {
-                "delta": stats([m["levels"][lk]["delta"] for m in ms], spread),
-                "full_sets": any(m["levels"][lk].get("full_sets", False) for m in ms),  # k > D: all sets full
-            }
-            for split in ("val", "ood"):
-                if split not in ms[0]["levels"][lk]:
-                    continue
-                res = [m["levels"][lk][split] for m in ms]
-                levels[lk][split] = {
-                    k: stats([r[k] for r in res], spread) for k in TABLE_METRICS + EXTRA_METRICS
-                }
-                fams = sorted(res[0].get("per_family", {}))
-                levels[lk][split]["per_family"] = {
-                    f: {
-                        k: stats([r["per_family"][f][k] for r in res], spread)
-                        for k in TABLE_METRICS + EXTRA_METRICS + ("n_scenarios",)
-                    }
-                    for f in fams
-                    if all(f in r.get("per_family", {}) for r in res)
-                }
-        curves = {m: np.mean([x["curve"]["val"][m] for x in ms], axis=0).tolist() for m in CURVE_METRICS}
-        curves_lo = {m: np.min([x["curve"]["val"][m] for x in ms], axis=0).tolist() for m in CURVE_METRICS}
-        curves_hi = {m: np.max([x["curve"]["val"][m] for x in ms], axis=0).tolist() for m in CURVE_METRICS}
-        hist = {
-            s: np.sum([x["set_size_hist"][s] for x in ms], axis=0).astype(int).tolist()
-            for s in ms[0]["set_size_hist"]
-        }
-        out[g] = {
-            "models": names,
-            "levels": levels,
-            "curve": {
-                "coverage_target": ms[0]["curve"]["coverage_target"],
-                "mean": curves,
-                "min": curves_lo,
-                "max": curves_hi,
-                "full_sets": np.any([x["curve"].get("full_sets", []) for x in ms], axis=0).tolist(),
-            },
-            "set_size_hist": hist,
-        }
+        if ms:
+            out[g] = _aggregate_group(g, names, ms, spread)
     return out
 
 
-def full_set_levels(agg: dict) -> list[float]:
+def _aggregate_group(g: Group, names: list[str], ms: list[dict], spread: str) -> GroupResult:
+    metrics = TABLE_METRICS + EXTRA_METRICS
+    levels: dict[str, Any] = {}
+    for lk in ms[0]["levels"]:
+        levels[lk] = {
+            "delta": stats([m["levels"][lk]["delta"] for m in ms], spread),
+            "full_sets": any(m["levels"][lk].get("full_sets", False) for m in ms),  # k > D: all sets full
+        }
+        for split in ("val", "ood"):
+            if split not in ms[0]["levels"][lk]:
+                continue
+            res = [m["levels"][lk][split] for m in ms]
+            levels[lk][split] = {k: stats([r[k] for r in res], spread) for k in metrics}
+            levels[lk][split]["per_family"] = {
+                f: {k: stats([r["per_family"][f][k] for r in res], spread) for k in (*metrics, "n_scenarios")}
+                for f in sorted(res[0].get("per_family", {}))
+                if all(f in r.get("per_family", {}) for r in res)
+            }
+    curves = np.asarray([[x["curve"]["val"][m] for m in CURVE_METRICS] for x in ms])  # (seeds, metrics, grid)
+    curve = {
+        "coverage_target": ms[0]["curve"]["coverage_target"],
+        **{k: dict(zip(CURVE_METRICS, f(curves, axis=0).tolist(), strict=True))
+           for k, f in (("mean", np.mean), ("min", np.min), ("max", np.max))},
+        "full_sets": np.any([x["curve"].get("full_sets", []) for x in ms], axis=0).tolist(),
+    }
+    hist = {s: np.sum([x["set_size_hist"][s] for x in ms], axis=0).astype(int).tolist() for s in ms[0]["set_size_hist"]}
+    return GroupResult(g, names, levels, curve, hist)
+
+
+def full_set_levels(agg: dict[Group, GroupResult]) -> list[float]:
     """The 1−α points of the α-curve grid where k = ⌈(D+1)(1−α)⌉ > D (every set full); D is shared by
     every model of a run, so the first group that has the flags tells."""
     for a in agg.values():
-        c = a["curve"]
+        c = a.curve
         if c.get("full_sets"):
             return [x for x, f in zip(c["coverage_target"], c["full_sets"], strict=True) if f]
     return []
 
 
-def _row(agg: dict, group: str, label: str, lk: str, split: str, ua: dict | None) -> dict:
-    cell = agg[group]["levels"][lk][split]
-    row = {"label": label, "group": group, "n_seeds": cell["set_size"]["n"]}
-    row["full_sets"] = bool(agg[group]["levels"][lk].get("full_sets", False))
-    row["stats"] = {k: cell[k] for k in TABLE_METRICS + EXTRA_METRICS}
-    row["rel"] = (
-        {k: rel_change(cell[k]["mean"], ua[k]["mean"]) for k in TABLE_METRICS + EXTRA_METRICS}
-        if ua is not None and group not in ("ua", "pretrained")
-        else None
-    )
-    return row
+def _row(agg: dict[Group, GroupResult], g: Group, label: str, lk: str, split: str, ua: dict) -> Row:
+    cell = agg[g].levels[lk][split]
+    metrics = TABLE_METRICS + EXTRA_METRICS
+    rel = None if g.method in ("ua", "pretrained") else {k: rel_change(cell[k].mean, ua[k].mean) for k in metrics}
+    return Row(label, g, cell["set_size"].n, agg[g].full_sets(lk), {k: cell[k] for k in metrics}, rel)
 
 
-def build_tables(agg: dict, coverage: float, table2_levels: Sequence[float], main_lambda: float) -> dict:
-    """The four tables of §4 as row dicts (label, stats per metric, relative change vs UA)."""
-    main = f"cofine-l{main_lambda:g}"
-    lk = level_key(coverage)
+def build_tables(agg: dict[Group, GroupResult], coverage: float, table2_levels: Sequence[float],
+                 main_lambda: float) -> dict[str, Table]:
+    """The four tables of §4 (label, Stats per metric, relative change vs UA)."""
+    ua, main, lk = Group("ua"), Group("cofine", main_lambda), level_key(coverage)
     ours = f"Ours (λ={main_lambda:g})"
 
-    def rows(spec: list[tuple[str, str]], lkey: str, split: str) -> list[dict]:
-        ua = agg["ua"]["levels"][lkey][split]
-        return [
-            _row(agg, g, label, lkey, split, ua)
-            for g, label in spec
-            if g in agg and split in agg[g]["levels"].get(lkey, {})
-        ]
+    def rows(spec: list[tuple[Group, str]], lkey: str, split: str) -> list[Row]:
+        base = agg[ua].levels[lkey][split]
+        return [_row(agg, g, label, lkey, split, base) for g, label in spec if g in agg and agg[g].cell(lkey, split)]
 
-    t1 = [("pretrained", "Pre-trained"), ("ua", "UA"), ("ui", "UI"), (main, ours)]
-    lambdas = sorted((float(g.split("-l", 1)[1]) for g in agg if g.startswith("cofine-l")), reverse=True)
-    t3 = [("ua", "UA")] + [(f"cofine-l{lam:g}", f"λ={lam:g}") for lam in lambdas]
-    tables: dict[str, Any] = {
-        "table1": {"coverage_target": coverage, "split": "val", "rows": rows(t1, lk, "val")},
-        "table2": {
-            "split": "val",
-            "levels": [
-                {"coverage_target": lvl, "rows": rows([("ua", "UA"), (main, "Ours")], level_key(lvl), "val")}
-                for lvl in table2_levels
-            ],
-        },
-        "table3": {"coverage_target": coverage, "split": "val", "rows": rows(t3, lk, "val")},
+    t1 = [(Group("pretrained"), "Pre-trained"), (ua, "UA"), (Group("ui"), "UI"), (main, ours)]
+    lambdas = sorted((g for g in agg if g.method == "cofine"), key=lambda g: -(g.lam or 0.0))
+    tables = {
+        "table1": Table("val", coverage, rows(t1, lk, "val")),
+        "table2": Table("val", blocks=[(lvl, rows([(ua, "UA"), (main, "Ours")], level_key(lvl), "val"))
+                                       for lvl in table2_levels]),
+        "table3": Table("val", coverage, rows([(ua, "UA")] + [(g, f"λ={g.lam:g}") for g in lambdas], lk, "val")),
     }
-    if "ood" in agg["ua"]["levels"][lk]:
-        tables["table4"] = {
-            "coverage_target": coverage,
-            "split": "ood",
-            "rows": rows([("ua", "UA"), (main, ours)], lk, "ood"),
-        }
+    if agg[ua].cell(lk, "ood"):
+        tables["table4"] = Table("ood", coverage, rows([(ua, "UA"), (main, ours)], lk, "ood"))
     return tables
 
 
@@ -251,14 +272,86 @@ def paired_differences(
 
 
 def read_log(path: Path) -> list[dict]:
-    """A training run's log.jsonl (one JSON object per line); missing file -> []."""
+    """A training run's log.jsonl (one JSON object per line); missing file -> [] (a model without a log)."""
     if not path.is_file():
         return []
-    out = []
-    for line in path.read_text(encoding="utf-8").splitlines():
-        if line.strip():
-            try:
-                out.append(json.loads(line))
-            except json.JSONDecodeError:
-                continue  # a line cut by a kill; the training layer rewrites on resume
-    return out
+    return [rec for _, rec in iter_jsonl(path, fix="delete the run folder to train that model again",
+                                         what="training log")]
+
+
+@dataclass
+class Analysis:
+    """Everything the tables, plots, verdict and report read: per-model metrics, per-group aggregates
+    and the four tables."""
+
+    models: dict[str, dict]
+    groups: dict[Group, GroupResult]
+    tables: dict[str, Table]
+
+    def to_json(self) -> dict[str, Any]:
+        """The ``models``, ``groups`` and ``tables`` entries of results.json."""
+        def row(r: Row) -> dict:
+            return {"label": r.label, "group": r.group.key, "n_seeds": r.n_seeds, "full_sets": r.full_sets,
+                    "stats": {k: asdict(v) for k, v in r.stats.items()}, "rel": r.rel}
+
+        def table(t: Table) -> dict:
+            if t.blocks:
+                return {"split": t.split, "levels": [{"coverage_target": c, "rows": [row(r) for r in rows]}
+                                                     for c, rows in t.blocks]}
+            d = {"coverage_target": t.coverage_target, "split": t.split, "rows": [row(r) for r in t.rows]}
+            return {**d, "differences": t.differences} if t.differences else d
+
+        return {"models": self.models, "groups": {g.key: _plain({"models": a.models, "levels": a.levels,
+                                                                  "curve": a.curve, "set_size_hist": a.set_size_hist})
+                                                  for g, a in self.groups.items()},
+                "tables": {k: table(t) for k, t in self.tables.items()}}
+
+    @classmethod
+    def from_json(cls, results: dict) -> Analysis:
+        """The inverse of :meth:`to_json`, from a results.json (the README block, a re-rendered report)."""
+        def st(d: Any) -> Any:
+            if isinstance(d, dict) and "mean" in d and "values" in d:
+                return Stats(**d)
+            return {k: st(v) for k, v in d.items()} if isinstance(d, dict) else d
+
+        def row(d: dict) -> Row:
+            return Row(d["label"], Group.parse(d["group"]), d["n_seeds"], d.get("full_sets", False),
+                       {k: Stats(**v) for k, v in d["stats"].items()}, d.get("rel"))
+
+        def table(d: dict) -> Table:
+            blocks = [(b["coverage_target"], [row(r) for r in b["rows"]]) for b in d.get("levels", [])]
+            return Table(d["split"], d.get("coverage_target"), [row(r) for r in d.get("rows", [])], blocks,
+                         d.get("differences"))
+
+        groups = {Group.parse(k): GroupResult(Group.parse(k), a["models"], st(a["levels"]), a["curve"],
+                                              a["set_size_hist"]) for k, a in results["groups"].items()}
+        return cls(results["models"], groups, {k: table(t) for k, t in results["tables"].items()})
+
+
+def _plain(x: Any) -> Any:
+    """Stats (nested in dicts) as plain dicts for JSON."""
+    if isinstance(x, Stats):
+        return asdict(x)
+    return {k: _plain(v) for k, v in x.items()} if isinstance(x, dict) else x
+
+
+def analyse(cfg, out: Path, models: list[Model]) -> Analysis:
+    """Every number of §4 from the scores files of ``models`` in ``out/scores/``."""
+    e = cfg.eval
+    grid = curve_levels(e.curve_min, e.curve_max, e.curve_step)
+    levels = sorted({e.coverage, *e.table2_coverages})
+    per_model = {m.name: evaluate_model(out / "scores" / m.name, levels, grid, e.coverage) for m in models}
+    groups: dict[Group, list[str]] = {}
+    for m in models:
+        groups.setdefault(m.group, []).append(m.name)
+    agg = aggregate(per_model, groups, e.spread)
+    tables = build_tables(agg, e.coverage, e.table2_coverages, cfg.methods.main_lambda)
+    ua, main = groups.get(Group("ua"), []), groups.get(Group("cofine", cfg.methods.main_lambda), [])
+    if ua and main:  # Table 1's CoFine − UA with a paired 95 % bootstrap interval; seed s with seed s
+        pairs = list(zip(ua, main, strict=True))
+        tables["table1"].differences = {
+            "a": "ua", "b": Group("cofine", cfg.methods.main_lambda).key, "seeds": len(pairs),
+            "ci": paired_differences([out / "scores" / u for u, _ in pairs], [out / "scores" / c for _, c in pairs],
+                                     e.coverage),
+        }
+    return Analysis(per_model, agg, tables)

@@ -16,27 +16,37 @@ import datetime
 import json
 import sys
 import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import yaml
 
-from cofine.config import to_dict
+from cofine.config import diff_keys, to_dict
 from cofine.errors import CofineError
-from cofine.experiments import analysis, plots
+from cofine.experiments import analysis
 from cofine.experiments.config import (
     ExperimentConfig,
     defining_dict,
-    diff_keys,
-    resolve_model,
     strip_non_defining,
 )
-from cofine.experiments.plan import plan_subruns, trained_models
 from cofine.experiments.report import write_report
-from cofine.experiments.runner import DiskFullError, is_disk_full, run_plan
-from cofine.io import atomic_write_json, atomic_write_text, versions
+from cofine.experiments.sweep import (
+    PRETRAINED,
+    Stages,
+    plan_subruns,
+    run_sweep,
+    trained_models,
+)
+from cofine.io import (
+    DiskFullError,
+    atomic_write_json,
+    atomic_write_text,
+    is_disk_full,
+    read_json_object,
+    versions,
+)
 from cofine.locks import LOCK_NAME, lock_run_dir
+from cofine.scoring.models import resolve_model
 
 STATE = "experiment.json"
 
@@ -54,15 +64,8 @@ def prepare_out(cfg: ExperimentConfig, out: Path, model: str | None) -> None:
         raise CofineError(f"--out {out} is a file, not a folder; pass a folder path for the run")
     lock_run_dir(out, "experiment folder")  # one writer per folder, held until this process exits
     if state_path.is_file():
-        try:
-            saved = json.loads(state_path.read_text(encoding="utf-8"))
-        except (ValueError, OSError) as e:
-            raise CofineError(
-                f"{state_path} is unreadable ({e}); it records which config the folder holds: restore it, "
-                "or pass a new --out"
-            ) from None
-        if not isinstance(saved, dict):
-            raise CofineError(f"{state_path} is not a JSON object; restore it, or pass a new --out")
+        saved = read_json_object(state_path, "experiment state (which config the folder holds)",
+                                 fix="restore it, or pass a new --out")
         old, new = strip_non_defining(saved.get("config", {})), want["config"]
         diff = diff_keys(old, new)
         if diff:
@@ -95,37 +98,11 @@ def _get(d: dict, dotted: str) -> Any:
     return d
 
 
-def analyse(cfg: ExperimentConfig, out: Path) -> tuple[dict, dict, dict]:
-    """(models, aggregated groups, tables) from the scores files of every model."""
-    e = cfg.eval
-    grid = analysis.curve_levels(e.curve_min, e.curve_max, e.curve_step)
-    levels = sorted({e.coverage, *e.table2_coverages})
-    names: dict[str, str] = {}
-    if cfg.methods.pretrained:
-        names["pretrained"] = "pretrained"
-    names.update({tm["name"]: tm["group"] for tm in trained_models(cfg)})
-    models = {n: analysis.evaluate_model(out / "scores" / n, levels, grid, e.coverage) for n in names}
-    groups: dict[str, list[str]] = {}
-    for n, g in names.items():
-        groups.setdefault(g, []).append(n)
-    agg = analysis.aggregate(models, groups, e.spread)
-    tables = analysis.build_tables(agg, e.coverage, e.table2_coverages, cfg.methods.main_lambda)
-    main = f"cofine-l{cfg.methods.main_lambda:g}"
-    if "ua" in groups and main in groups:  # Table 1's CoFine − UA with a paired 95 % bootstrap interval
-        pairs = list(zip(groups["ua"], groups[main], strict=True))  # seed s of UA with seed s of CoFine
-        tables["table1"]["differences"] = {
-            "a": "ua",
-            "b": main,
-            "seeds": len(pairs),
-            "ci": analysis.paired_differences(
-                [out / "scores" / u for u, _ in pairs], [out / "scores" / c for _, c in pairs], e.coverage
-            ),
-        }
-    return models, agg, tables
+def make_figures(cfg: ExperimentConfig, out: Path, results: analysis.Analysis, logs: dict) -> dict[str, Path]:
+    from cofine.experiments import plots  # matplotlib only where figures are drawn
 
-
-def make_figures(cfg: ExperimentConfig, out: Path, agg: dict, logs: dict, groups_of: dict) -> dict[str, Path]:
     lk = analysis.level_key(cfg.eval.coverage)
+    agg, groups_of = results.groups, {m.name: m.group for m in trained_models(cfg)}
     figs: dict[str, Path | None] = {
         "alpha_curves.png": plots.plot_alpha_curves(agg, out / "alpha_curves.png", cfg.eval.coverage),
         "training_curves.png": plots.plot_training_curves(logs, groups_of, out / "training_curves.png"),
@@ -139,16 +116,11 @@ def make_figures(cfg: ExperimentConfig, out: Path, agg: dict, logs: dict, groups
     return {k: v for k, v in figs.items() if v is not None}
 
 
-def run_experiment(
-    cfg: ExperimentConfig,
-    out: str | Path,
-    stages: Callable | None = None,
-    command: str | None = None,
-) -> dict:
+def run_experiment(cfg: ExperimentConfig, out: str | Path, stages: Stages | None = None,
+                   command: str | None = None) -> dict:
     """Run (or resume) the sweep of §4 into ``out`` and write results.json, REPORT.md and the figures.
 
-    ``stages`` executes one sub-run (``stages(subrun, out) -> summary``); default: the real layers
-    (``RealStages``). Returns the results dict.
+    ``stages`` executes the sub-runs (default: the real layers, ``RealStages``). Returns the results dict.
     """
     out = Path(out)
     t0 = time.monotonic()
@@ -160,35 +132,24 @@ def run_experiment(
 
         stages = RealStages(cfg)
     try:
-        speed = getattr(stages, "speed", None)
-        steps_fn = getattr(stages, "train_steps", None)
-        subruns = plan_subruns(cfg, model, speed, (lambda spec: steps_fn(spec, out)) if steps_fn else None)
-        if hasattr(stages, "check"):
-            stages.check(subruns, out)  # bad train.* keys fail before the folder is claimed
+        subruns = plan_subruns(cfg, model)
+        stages.check(subruns, out)  # bad train.* keys fail before the folder is claimed
         prepare_out(cfg, out, model)
-        markers = run_plan(  # sweep lines always; runtime.progress = tqdm bars (when one sub-run at a time)
-            subruns,
-            out,
-            stages,
-            parallel=cfg.runtime.parallel,
-            worker_init=getattr(stages, "worker_init", None),
-            gain=(speed or {}).get("parallel_gain"),
-        )
-        models, agg, tables = analyse(cfg, out)
-        trained = trained_models(cfg)
-        logs = {tm["name"]: analysis.read_log(out / "runs" / tm["name"] / "log.jsonl") for tm in trained}
-        groups_of = {tm["name"]: tm["group"] for tm in trained}
-        figures = make_figures(cfg, out, agg, logs, groups_of)
-        info = _run_info(cfg, out, command, model, note, models, markers, stages, time.monotonic() - t0)
+        markers = run_sweep(subruns, out, stages, parallel=cfg.runtime.parallel)
+        res = analysis.analyse(cfg, out, [PRETRAINED] * cfg.methods.pretrained + trained_models(cfg))
+        logs = {m.name: analysis.read_log(out / "runs" / m.name / "log.jsonl") for m in trained_models(cfg)}
+        figures = make_figures(cfg, out, res, logs)
+        info = _run_info(cfg, out, command, model, note, res.models, markers, stages, time.monotonic() - t0)
         info["invocations"] = record_invocation(out, info, cfg.runtime.parallel)
+        numbers = res.to_json()
         results = {
             "kind": "cofine-experiment-results",
             "schema": 1,
             "config": to_dict(cfg),
             "run": info,
-            "tables": tables,
-            "groups": agg,
-            "models": models,
+            "tables": numbers["tables"],
+            "groups": numbers["groups"],
+            "models": numbers["models"],
             "training_logs": logs,
             "figures": sorted(figures),
         }
@@ -213,19 +174,22 @@ def record_invocation(out: Path, info: dict, parallel: int) -> list[dict]:
 
     A folder written before this history existed starts it from its last results.json.
     """
-    path = out / INVOCATIONS
+    path, results = out / INVOCATIONS, out / "results.json"
     history: list[dict] = []
-    if path.is_file():
-        try:
-            history = json.loads(path.read_text(encoding="utf-8"))["invocations"]
-        except (ValueError, KeyError, TypeError, OSError):  # never fail a finished sweep over its history
-            print(f"cofine experiment: {path} is unreadable; starting a new wall-clock history", file=sys.stderr)
-    elif (out / "results.json").is_file():
-        try:
-            old = json.loads((out / "results.json").read_text(encoding="utf-8"))
+    fix = "starting a new wall-clock history (it only records the earlier invocations' times)"
+    try:  # a finished sweep never fails over its history, but says so
+        if path.is_file():
+            history = list(read_json_object(path, "wall-clock history", fix)["invocations"])
+        elif results.is_file():
+            old = read_json_object(results, "results of the last invocation", fix)
             history = [_invocation(old["run"], old.get("config", {}).get("runtime", {}).get("parallel"))]
-        except (ValueError, KeyError, TypeError, OSError):
-            history = []
+    except CofineError as e:
+        print(f"cofine experiment: {e}", file=sys.stderr)
+        history = []
+    except (KeyError, TypeError):
+        print(f"cofine experiment: {path if path.is_file() else results} lacks the invocation fields; {fix}",
+              file=sys.stderr)
+        history = []
     history.append(_invocation(info, parallel))
     atomic_write_json(path, {"invocations": history})
     return history
@@ -237,15 +201,12 @@ def _invocation(info: dict, parallel: int | None) -> dict:
             "n_reused": info["n_reused"], "parallel": parallel}
 
 
-def _run_info(cfg, out, command, model, note, models, markers, stages, elapsed) -> dict:
-    describe = getattr(stages, "machine_description", None)
-    if describe is None:
-        from cofine.experiments.stages import machine_description as describe
+def _run_info(cfg, out, command, model, note, models, markers, stages: Stages, elapsed: float) -> dict:
     identity = next((m.get("model") for m in models.values() if m.get("model")), model)
     return {
         "command": command or f"cofine experiment <config> --out {out}",
         "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
-        "machine": describe(),
+        "machine": stages.machine(),
         "model_identity": identity,
         "resolved_model": model,
         "model_note": note,

@@ -13,7 +13,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from cofine.experiments.analysis import full_set_levels  # noqa: E402
+from cofine.experiments.analysis import GroupResult, Stats, full_set_levels  # noqa: E402
+from cofine.experiments.sweep import Group  # noqa: E402
 from cofine.io import atomic_open  # noqa: E402
 
 LOG_KEYS = ("loss", "ce", "cp", "ui", "delta", "train_acc", "cal_top1", "cal_set_size")
@@ -42,30 +43,13 @@ def _flat_log(rows: list[dict]) -> list[dict]:
     return out
 
 
-def label_of(group: str) -> str:
-    if group.startswith("cofine-l"):
-        return f"CoFine λ={group.split('-l', 1)[1]}"
-    return {"pretrained": "Pre-trained", "ua": "UA", "ui": "UI"}.get(group, group)
-
-
-def _order(group: str) -> tuple[int, float]:
-    fixed = {"pretrained": 0, "ua": 1, "ui": 2}
-    if group in fixed:
-        return fixed[group], 0.0
-    try:
-        return 3, float(group.split("-l", 1)[1])
-    except (IndexError, ValueError):
-        return 4, 0.0
-
-
-def _colors(groups: Sequence[str]) -> dict[str, tuple]:
+def _colors(groups: Sequence[Group]) -> dict[Group, tuple]:
     """One colour per method, the same in every figure (pre-trained, UA, UI, then CoFine by λ)."""
     cmap = plt.get_cmap("tab10")
-    palette = {"pretrained": cmap(7), "ua": cmap(1), "ui": cmap(2)}
-    cof = sorted((g for g in groups if g not in palette), key=_order)
-    for i, g in enumerate(cof):
-        palette[g] = cmap([0, 3, 4, 9, 5, 6, 8][i % 7])
-    return {g: palette[g] for g in groups}
+    fixed = {"pretrained": cmap(7), "ua": cmap(1), "ui": cmap(2)}
+    cofine = sorted((g for g in groups if g.method not in fixed), key=lambda g: g.rank)
+    palette = {g: cmap([0, 3, 4, 9, 5, 6, 8][i % 7]) for i, g in enumerate(cofine)}
+    return {g: fixed.get(g.method) or palette[g] for g in groups}
 
 
 def _save(fig: plt.Figure, path: Path) -> Path:
@@ -75,7 +59,7 @@ def _save(fig: plt.Figure, path: Path) -> Path:
     return path
 
 
-def plot_alpha_curves(agg: dict, path: Path, main_level: float) -> Path:
+def plot_alpha_curves(agg: dict[Group, GroupResult], path: Path, main_level: float) -> Path:
     """Help rate, set size and coverage against 1−α, one curve per method (mean; band = min–max over seeds)."""
     groups = list(agg)
     col = _colors(groups)
@@ -87,9 +71,9 @@ def plot_alpha_curves(agg: dict, path: Path, main_level: float) -> Path:
     ]
     for ax, (m, title, scale) in zip(axes, panels, strict=True):
         for g in groups:
-            c = agg[g]["curve"]
+            c = agg[g].curve
             x = 100.0 * np.asarray(c["coverage_target"])
-            ax.plot(x, scale * np.asarray(c["mean"][m]), label=label_of(g), color=col[g], lw=2)
+            ax.plot(x, scale * np.asarray(c["mean"][m]), label=g.label, color=col[g], lw=2)
             ax.fill_between(
                 x, scale * np.asarray(c["min"][m]), scale * np.asarray(c["max"][m]), color=col[g], alpha=0.15
             )
@@ -109,33 +93,33 @@ def plot_alpha_curves(agg: dict, path: Path, main_level: float) -> Path:
     return _save(fig, path)
 
 
-def _mark_full_sets(ax, agg: dict) -> None:
+def _mark_full_sets(ax, agg: dict[Group, GroupResult]) -> None:
     """Hatch the 1−α range where k = ⌈(D+1)(1−α)⌉ > D: Algorithm 1 has q̂ = +∞ there, every set is full."""
     full = full_set_levels(agg)
     if full:
-        top = max(max(a["curve"]["coverage_target"]) for a in agg.values())
+        top = max(max(a.curve["coverage_target"]) for a in agg.values())
         ax.axvspan(100 * min(full) - 0.25, 100 * top + 0.25, color="grey", alpha=0.12, hatch="//", lw=0,
                    label="k > D: all sets full")
 
 
-def plot_training_curves(logs: dict[str, list[dict]], groups: dict[str, str], path: Path) -> Path | None:
+def plot_training_curves(logs: dict[str, list[dict]], groups: dict[str, Group], path: Path) -> Path | None:
     """Loss terms and δ per epoch of every fine-tuning run (one line per run, colour = method)."""
     logs = {name: _flat_log(rows) for name, rows in logs.items()}
     keys = [k for k in LOG_KEYS if any(k in r and _num(r[k]) for rs in logs.values() for r in rs)]
     if not keys:
         return None
-    order = sorted(set(groups.values()), key=_order)
+    order = sorted(set(groups.values()), key=lambda g: g.rank)
     col = _colors(order)
     ncol = min(3, len(keys))
     nrow = (len(keys) + ncol - 1) // ncol
     fig, axes = plt.subplots(nrow, ncol, figsize=(5 * ncol, 3.6 * nrow), squeeze=False)
     for ax, k in zip(axes.flat, keys, strict=False):
-        seen: set[str] = set()
+        seen: set[Group] = set()
         for name, rows in logs.items():
             pts = [(r.get("epoch", i + 1), r[k]) for i, r in enumerate(rows) if k in r and _num(r[k])]
             if not pts:
                 continue
-            g = groups.get(name, name)
+            g = groups[name]
             x, y = zip(*pts, strict=True)
             ax.plot(
                 x,
@@ -143,7 +127,7 @@ def plot_training_curves(logs: dict[str, list[dict]], groups: dict[str, str], pa
                 marker="." if len(pts) < 30 else None,
                 color=col[g],
                 alpha=0.8,
-                label=label_of(g) if g not in seen else None,
+                label=g.label if g not in seen else None,
             )
             seen.add(g)
         ax.set_title(LOG_KEY_LABELS.get(k, k) + " per epoch")
@@ -160,26 +144,26 @@ def _num(x: object) -> bool:
     return isinstance(x, int | float) and not isinstance(x, bool) and np.isfinite(x)
 
 
-def _err(st: dict) -> tuple[float, float]:
+def error_bar(st: Stats) -> tuple[float, float]:
     """(below, above) the mean: the sample std, or min/max when the run's spread is ``minmax``."""
-    if st.get("spread") == "minmax":
-        return st["mean"] - st["min"], st["max"] - st["mean"]
-    return st["std"], st["std"]
+    if st.spread == "minmax":
+        return st.mean - st.min, st.max - st.mean
+    return st.std, st.std
 
 
-def plot_family_help(agg: dict, level: str, split: str, path: Path) -> Path | None:
+def plot_family_help(agg: dict[Group, GroupResult], level: str, split: str, path: Path) -> Path | None:
     """Help rate per mission family (grouped bars, one bar per method; error bar = spread over seeds)."""
-    groups = [g for g in agg if split in agg[g]["levels"].get(level, {})]
-    fams = sorted({f for g in groups for f in agg[g]["levels"][level][split]["per_family"]})
+    groups = [g for g in agg if agg[g].cell(level, split)]
+    fams = sorted({f for g in groups for f in agg[g].cell(level, split)["per_family"]})
     if not fams:
         return None
     col = _colors(list(agg))
     w = 0.8 / len(groups)
     fig, ax = plt.subplots(figsize=(max(6, 1.8 * len(fams) * max(1, len(groups) / 3)), 4))
     for i, g in enumerate(groups):
-        pf = agg[g]["levels"][level][split]["per_family"]
-        y = [100 * pf[f]["help_rate"]["mean"] if f in pf else np.nan for f in fams]
-        e = np.array([_err(pf[f]["help_rate"]) if f in pf else (0.0, 0.0) for f in fams]).T * 100  # (2, F)
+        pf = agg[g].cell(level, split)["per_family"]
+        y = [100 * pf[f]["help_rate"].mean if f in pf else np.nan for f in fams]
+        e = np.array([error_bar(pf[f]["help_rate"]) if f in pf else (0.0, 0.0) for f in fams]).T * 100  # (2, F)
         ax.bar(
             np.arange(len(fams)) + (i - (len(groups) - 1) / 2) * w,
             y,
@@ -187,7 +171,7 @@ def plot_family_help(agg: dict, level: str, split: str, path: Path) -> Path | No
             yerr=e,
             capsize=2,
             color=col[g],
-            label=label_of(g),
+            label=g.label,
         )
     ax.set_xticks(np.arange(len(fams)), fams)
     ax.set_ylabel("help rate (%)")
@@ -197,20 +181,20 @@ def plot_family_help(agg: dict, level: str, split: str, path: Path) -> Path | No
     return _save(fig, path)
 
 
-def plot_set_size_hist(agg: dict, split: str, level: str, path: Path) -> Path:
+def plot_set_size_hist(agg: dict[Group, GroupResult], split: str, level: str, path: Path) -> Path:
     """Fraction of steps with |C(t)| = 0..6 per method, pooled over seeds."""
-    groups = [g for g in agg if split in agg[g]["set_size_hist"]]
+    groups = [g for g in agg if split in agg[g].set_size_hist]
     col = _colors(list(agg))
     w = 0.8 / max(1, len(groups))
     fig, ax = plt.subplots(figsize=(8, 4))
     for i, g in enumerate(groups):
-        h = np.asarray(agg[g]["set_size_hist"][split], dtype=float)
+        h = np.asarray(agg[g].set_size_hist[split], dtype=float)
         ax.bar(
             np.arange(len(h)) + (i - (len(groups) - 1) / 2) * w,
             100 * h / max(1.0, h.sum()),
             w,
             color=col[g],
-            label=label_of(g),
+            label=g.label,
         )
     ax.set_xticks(np.arange(7))
     ax.set_xlabel("|C(t)| (0 = empty set: the robot halts; 1 = acts alone; >1 = asks for help)")

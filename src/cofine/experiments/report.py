@@ -4,10 +4,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from cofine.experiments.analysis import TABLE_METRICS, full_set_levels, level_key
-from cofine.experiments.paper_reference import PAPER_NOTE, PAPER_TABLE1
-from cofine.experiments.plots import label_of
-from cofine.experiments.tables import COLUMNS, EXTRA_COLUMNS, _md, fmt_cell, render_table
+from cofine.experiments.analysis import Analysis, GroupResult, full_set_levels, level_key
+from cofine.experiments.paper_reference import PAPER_NOTE, paper_table1
+from cofine.experiments.sweep import Group
+from cofine.experiments.tables import COLUMNS, EXTRA_COLUMNS, fmt_cell, markdown, render_table
 from cofine.experiments.verdict import render_comparison
 from cofine.io import atomic_write_text
 
@@ -23,7 +23,7 @@ FIGURES = (
 )
 
 
-def _full_sets_note(agg: dict) -> str:
+def _full_sets_note(agg: dict[Group, GroupResult]) -> str:
     """' From 1−α = x % on (hatched), k > D: ...' when the α-grid reaches past the calibration set's size."""
     full = full_set_levels(agg)
     if not full:
@@ -34,46 +34,32 @@ def _full_sets_note(agg: dict) -> str:
     )
 
 
-def _family_table(agg: dict, groups: list[str], lk: str, split: str) -> str:
+def _family_table(agg: dict[Group, GroupResult], groups: list[Group], lk: str, split: str) -> str:
     body = []
     for g in groups:
-        cell = agg.get(g, {}).get("levels", {}).get(lk, {}).get(split)
-        if not cell:
-            continue
-        for fam, st in cell["per_family"].items():
-            n = int(st["n_scenarios"]["mean"])
-            body.append(
-                [
-                    fam,
-                    label_of(g),
-                    str(n),
-                    *(fmt_cell(st[k], kind, None, b, False) for k, _, kind, b in COLUMNS),
-                ]
-            )
+        cell = agg[g].cell(lk, split) if g in agg else None
+        for fam, st in (cell or {}).get("per_family", {}).items():
+            n = int(st["n_scenarios"].mean)
+            body.append([fam, g.label, str(n), *(fmt_cell(st[k], kind, None, b, False) for k, _, kind, b in COLUMNS)])
     body.sort(key=lambda r: r[0])
-    return _md(["Family", "Method", "n", *(c[1] for c in COLUMNS)], body, left=2)
+    return markdown(["Family", "Method", "n", *(c[1] for c in COLUMNS)], body, left=2)
 
 
-def _extra_table(agg: dict, lk: str, split: str) -> str:
+def _extra_table(agg: dict[Group, GroupResult], lk: str, split: str) -> str:
     body = []
     for g, a in agg.items():
-        cell = a["levels"].get(lk, {}).get(split)
-        if not cell:
-            continue
-        delta = a["levels"][lk]["delta"]
-        body.append(
-            [
-                label_of(g),
-                f"{delta['mean']:.4f}",
-                *(fmt_cell(cell[k], kind, None, b, False) for k, _, kind, b in EXTRA_COLUMNS),
-            ]
-        )
-    return _md(["Method", "δ", *(c[1] for c in EXTRA_COLUMNS)], body)
+        cell = a.cell(lk, split)
+        if cell:
+            delta = a.levels[lk]["delta"]
+            body.append([g.label, f"{delta.mean:.4f}",
+                         *(fmt_cell(cell[k], kind, None, b, False) for k, _, kind, b in EXTRA_COLUMNS)])
+    return markdown(["Method", "δ", *(c[1] for c in EXTRA_COLUMNS)], body)
 
 
 def render_report(results: dict, figures: dict[str, Path]) -> str:
-    """The whole REPORT.md text from ``results`` (see pipeline.build_results) and the written figures."""
-    cfg, info = results["config"], results["run"]
+    """The whole REPORT.md text from ``results`` (results.json, see ``pipeline.run_experiment``) and the
+    written figures."""
+    cfg, info, a = results["config"], results["run"], Analysis.from_json(results)
     cov = cfg["eval"]["coverage"]
     lk = level_key(cov)
     d = cfg["data"]
@@ -93,12 +79,12 @@ def render_report(results: dict, figures: dict[str, Path]) -> str:
         "evaluated offline on the expert trajectories of the validation scenarios (§4.1 metrics).",
         "",
     ]
-    t = results["tables"]
+    t = a.tables
     lines.append(render_table("table1", t["table1"], cov, d["n_val"]))
     lines += [
         "For comparison, the paper's Table 1 (published numbers, not computed here):",
         "",
-        PAPER_TABLE1,
+        paper_table1(),
         "",
         f"_{PAPER_NOTE}_",
         "",
@@ -108,12 +94,12 @@ def render_report(results: dict, figures: dict[str, Path]) -> str:
     if "table4" in t:
         lines.append(render_table("table4", t["table4"], cov, d["n_ood"]))
     lines += ["## Against the paper", "", render_comparison(results), "## Figures", ""]
-    agg = results["groups"]
+    agg = a.groups
     for fname, caption in FIGURES:
         if fname in figures:
             lines += [f"**{caption}.**{_full_sets_note(agg) if fname == 'alpha_curves.png' else ''}", ""]
             lines += [f"![{caption}]({fname})", ""]
-    t1_groups = [r["group"] for r in t["table1"]["rows"]]
+    t1_groups = [r.group for r in t["table1"].rows]
     lines += [
         "## Appendix A: per-family breakdown",
         "",
@@ -126,7 +112,7 @@ def render_report(results: dict, figures: dict[str, Path]) -> str:
         lines += [
             f"OOD (D′, minicity) at 1−α = {cov:g}, δ calibrated on D:",
             "",
-            _family_table(agg, [r["group"] for r in t["table4"]["rows"]], lk, "ood"),
+            _family_table(agg, [r.group for r in t["table4"].rows], lk, "ood"),
             "",
         ]
     lines += [
@@ -139,7 +125,7 @@ def render_report(results: dict, figures: dict[str, Path]) -> str:
         "",
         "## Appendix C: sub-runs",
         "",
-        _md(
+        markdown(
             ["Sub-run", "Time (s)", "This invocation"],
             [
                 [k, f"{v['elapsed_s']:.1f}", "ran" if v["ran"] else "reused"]
@@ -153,49 +139,6 @@ def render_report(results: dict, figures: dict[str, Path]) -> str:
     return "\n".join(lines)
 
 
-README_BEGIN = "<!-- results:begin -->"
-README_END = "<!-- results:end -->"
-
-
-def render_readme_results(results: dict, run_dir: str) -> str:
-    """The README's results block: the run's Table 1 with its provenance, next to the paper's Table 1.
-
-    Everything here comes from ``results`` (the run's results.json) so the README never holds typed-in
-    numbers; ``scripts/readme_results.py`` writes it between ``README_BEGIN`` and ``README_END``.
-    """
-    cfg, info = results["config"], results["run"]
-    d = cfg["data"]
-    total_s = sum(v["elapsed_s"] for v in info["subruns"].values())
-    wall_s, ran, last_date = wall_clock(info)
-    rebuilt = f"; tables rebuilt from its scores on {info['date']}" if info["date"] != last_date else ""
-    return "\n".join(
-        [
-            README_BEGIN,
-            f"<!-- written by `python scripts/readme_results.py {run_dir}` from {run_dir}/results.json; "
-            "do not edit by hand -->",
-            "",
-            f"- command: `{info['command']}`",
-            f"- date: {last_date}{rebuilt}; machine: {info['machine']}",
-            f"- model: `{info['model_identity']}`; prompt style `{cfg['style']}`; D train {d['n_train']} / cal "
-            f"{d['n_cal']} / val {d['n_val']} scenarios, D′ {d['n_ood']}; seeds {cfg['methods']['seeds']}",
-            f"- compute: {total_s / 60:.0f} min summed over {info['n_subruns']} sub-runs, "
-            f"{cfg.get('runtime', {}).get('parallel', 1)} at a time; {wall_s / 60:.0f} min wall clock over the "
-            f"{ran} invocation(s) that ran sub-runs; all four tables, plots and per-family numbers in "
-            f"`{run_dir}/REPORT.md`",
-            "",
-            render_table("table1", results["tables"]["table1"], cfg["eval"]["coverage"], d["n_val"]),
-            "The paper's Table 1 (published numbers, not computed here):",
-            "",
-            PAPER_TABLE1,
-            "",
-            f"_{PAPER_NOTE}_",
-            "",
-            render_comparison(results),
-            README_END,
-        ]
-    )
-
-
 def wall_clock(info: dict) -> tuple[float, int, str]:
     """(wall-clock seconds, count, date of the last) over the invocations that ran sub-runs; without a
     history (older results), this invocation's."""
@@ -205,31 +148,9 @@ def wall_clock(info: dict) -> tuple[float, int, str]:
     return float(sum(v["elapsed_s"] for v in ran)), len(ran), str(ran[-1]["date"])
 
 
-def replace_readme_block(readme: str, block: str) -> str:
-    """``readme`` with the text between the results markers (markers included) replaced by ``block``."""
-    from cofine.errors import CofineError
-
-    i, j = readme.find(README_BEGIN), readme.find(README_END)
-    if i < 0 or j < i:
-        raise CofineError(
-            f"the README has no results block: add a line {README_BEGIN} and a later line {README_END} "
-            "where the results should go"
-        )
-    return readme[:i] + block + readme[j + len(README_END) :]
-
-
 def write_report(path: Path, results: dict, figures: dict[str, Path]) -> Path:
     atomic_write_text(path, render_report(results, figures))
     return path
 
 
-__all__ = [
-    "FIGURES",
-    "README_BEGIN",
-    "README_END",
-    "TABLE_METRICS",
-    "render_readme_results",
-    "render_report",
-    "replace_readme_block",
-    "write_report",
-]
+__all__ = ["FIGURES", "render_report", "wall_clock", "write_report"]

@@ -8,10 +8,7 @@
 
 from __future__ import annotations
 
-import functools
 import math
-import os
-import platform
 from pathlib import Path
 from typing import Any
 
@@ -19,8 +16,9 @@ import yaml
 
 from cofine.errors import CofineError
 from cofine.experiments.config import ExperimentConfig, train_value
-from cofine.experiments.plan import STEPS_PER_SCENARIO, SubRun
-from cofine.io import read_jsonl, sha256_file, versions, write_jsonl
+from cofine.experiments.sweep import STEPS_PER_SCENARIO, SubRun
+from cofine.io import read_json_object, read_jsonl, write_jsonl
+from cofine.scoring.device import available_cores, machine_description, set_threads
 
 # train.* keys the experiment sets itself for every sub-run (use the experiment's own keys instead)
 RESERVED_TRAIN_KEYS = {
@@ -88,41 +86,6 @@ def train_overrides(spec: dict, data_dir: Path, runtime: dict) -> list[str]:
     return [f"{k}={_yaml_value(v)}" for k, v in {**user, **own}.items()]
 
 
-def available_cores() -> int:
-    """CPU cores this process may run on (its affinity mask where the OS has one)."""
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-
-
-def machine_description() -> str:
-    """CPU/GPU of this machine in words, for the report header."""
-    import torch
-
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    n = available_cores()
-    gpu = f", GPU {torch.cuda.get_device_name(0)}" if torch.cuda.is_available() else ", no GPU"
-    return f"{cpu} ({n} cores available){gpu}, {platform.system()} {platform.release()}"
-
-
-# `cofine experiment quick` on the 2-core CPU, 2026-12-12: 20 min 42 s one sub-run at a time (2 threads),
-# 12 min 47 s two at a time (1 thread each)
-PARALLEL_GAIN_CPU = 1.6
-
-
-def set_threads(n: int | None) -> None:
-    """torch.set_num_threads(n) unless n is None (also the initializer of parallel sweep workers)."""
-    if n is not None:
-        import torch
-
-        torch.set_num_threads(n)
-
-
 def threads_per_process(threads: int | None, parallel: int) -> int | None:
     """``runtime.threads`` if set; with P sub-runs at a time, the available cores / P; else None."""
     if threads is not None or parallel <= 1:
@@ -131,7 +94,7 @@ def threads_per_process(threads: int | None, parallel: int) -> int | None:
 
 
 class RealStages:
-    """Executes sub-runs with the project's layers. ``speed`` gives a-priori seconds for the ETA."""
+    """Executes sub-runs with the project's layers (implements ``sweep.Stages``)."""
 
     def __init__(self, cfg: ExperimentConfig) -> None:
         self.cfg = cfg
@@ -144,32 +107,12 @@ class RealStages:
             "threads": threads_per_process(cfg.runtime.threads, parallel),
         }
         set_threads(self.runtime["threads"])
-        self.worker_init = functools.partial(set_threads, self.runtime["threads"])
-        self.speed = self._speed()
 
-    def _speed(self) -> dict[str, float]:
-        import torch
+    def worker_init(self) -> None:
+        set_threads(self.runtime["threads"])
 
-        model = self.cfg.model
-        if model is not None and (model == "tiny" or model.startswith("tiny:")):
-            return {"score_prompt_s": 0.004, "train_step_s": 0.05, "data_scenario_s": 0.005}
-        if torch.cuda.is_available():  # P sub-runs share the GPU: no gain assumed
-            return {
-                "score_prompt_s": 0.01,
-                "train_step_s": 0.15,
-                "data_scenario_s": 0.005,
-                "parallel_gain": 1.0,
-            }
-        # measured on the 2-core AMX CPU, idle, 2 threads, embedded 270M, batch 4 (compact ~160 tokens):
-        # `cofine experiment quick` on 2026-12-12 scored 11-17 prompts/s and trained at 2.1-2.4 examples/s
-        compact = self.cfg.style == "compact"
-        return {
-            "score_prompt_s": 0.08 if compact else 0.25,
-            "train_step_s": 1.9 if compact else 5.0,
-            "data_scenario_s": 0.005,
-            # sweep throughput of 2 sub-runs at a time, 1 thread each, over 1 at a time with 2 threads
-            "parallel_gain": 1.0 if self.cfg.runtime.parallel == 1 else PARALLEL_GAIN_CPU,
-        }
+    def machine(self) -> str:
+        return machine_description()
 
     # ------------------------------------------------------------ planning helpers
 
@@ -242,13 +185,14 @@ class RealStages:
         run_dir = out / "runs" / sr.name
         resume = run_dir.is_dir() and any(run_dir.iterdir())
         final = Path(train(self.train_config(sr.spec, out), run_dir, resume=resume))
-        meta_path = final / "adapter" / "cofine_adapter.json"
-        meta = _read_json(meta_path)
+        meta = read_json_object(final / "adapter" / "cofine_adapter.json", "adapter metadata",
+                                fix=f"delete {run_dir} to train {sr.name} again")
         return {"run_dir": str(run_dir.relative_to(out)), "resumed": resume, "delta": meta.get("delta")}
 
     def score(self, sr: SubRun, out: Path) -> dict:
+        from cofine.conformal import identity_mismatch
         from cofine.scores_file import read_scores, write_scores
-        from cofine.scoring import Scorer, load_model
+        from cofine.scoring import Scorer, load_model, score_rows, scores_header
 
         s = sr.spec
         adapter = str(out / s["adapter"]) if s["adapter"] else None
@@ -265,32 +209,18 @@ class RealStages:
         for split in s["splits"]:
             path = out / "scores" / sr.name / f"{split}.jsonl"
             if path.is_file():  # written atomically by an interrupted earlier attempt: reuse if same model
-                header, _ = read_scores(path)
-                if (
-                    header.get("model") == loaded.identity
-                    and header.get("adapter") == loaded.adapter_identity
-                ):
+                want = {"model": loaded.identity, "adapter": loaded.adapter_identity, "prompt_style": s["style"]}
+                if not identity_mismatch(read_scores(path)[0], want):
                     done[split] = str(path.relative_to(out))
                     continue
             data_path = out / "data" / f"{split}.jsonl"
             records = read_jsonl(data_path)
             probs = scorer.score_dataset(records, s["style"])
-            header = {
-                "model": loaded.identity,
-                "adapter": loaded.adapter_identity,
-                "prompt_style": s["style"],
-                "dataset": str(data_path.relative_to(out)),
-                "dataset_sha256": sha256_file(data_path),
-                "versions": versions(),
-            }
-            recs = [
-                {"id": r["id"], "family": r["family"], "actions": r["actions"], "probs": p}
-                for r, p in zip(records, probs, strict=True)
-            ]
+            header = scores_header(loaded, s["style"], data_path, str(data_path.relative_to(out)))
+            recs = score_rows(records, probs)
             write_scores(path, header, recs, overwrite=True)
             done[split] = str(path.relative_to(out))
         return {"model": loaded.identity, "adapter": loaded.adapter_identity, "files": done}
-
 
     def _prefix(self, s: dict, out: Path) -> dict:
         """Fill out/prefix-cache with h_N of every prompt of a split (the frozen layers, once)."""
@@ -315,15 +245,6 @@ class RealStages:
             layers = loaded.meta.get("adapted_layers")
             return min(layers) if layers else 0
         return split_of(loaded.model, train_value(self.cfg, "lora.top_layers"))
-
-
-def _read_json(path: Path) -> dict:
-    import json
-
-    try:
-        return json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return {}
 
 
 def _plain(x: Any) -> Any:

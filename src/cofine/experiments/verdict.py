@@ -11,7 +11,11 @@ from __future__ import annotations
 import math
 
 from cofine.actions import ACTIONS
+from cofine.experiments.analysis import Analysis, Row, Table
 from cofine.experiments.paper_reference import PAPER_REL, PAPER_TABLE1_VALUES
+from cofine.experiments.sweep import Group
+
+UA, UI, PRE = Group("ua"), Group("ui"), Group("pretrained")
 
 
 def _pct(x: float | None) -> str:
@@ -22,17 +26,17 @@ def _rate(x: float) -> str:
     return f"{100 * x:.1f} %"
 
 
-def _rows(table: dict | None) -> dict[str, dict]:
-    return {r["group"]: r for r in (table or {}).get("rows", [])}
+def _rows(table: Table | None) -> dict[Group, Row]:
+    return table.by_group() if table is not None else {}
 
 
-def _mean(row: dict, metric: str) -> float:
-    return float(row["stats"][metric]["mean"])
+def _mean(row: Row, metric: str) -> float:
+    return float(row.stats[metric].mean)
 
 
-def _seed_range(row: dict, metric: str = "set_size") -> str:
-    st = row["stats"][metric]
-    return f"{st['min']:.3f}–{st['max']:.3f}" if row.get("n_seeds", 1) > 1 else f"{st['mean']:.3f} (one seed)"
+def _seed_range(row: Row, metric: str = "set_size") -> str:
+    st = row.stats[metric]
+    return f"{st.min:.3f}–{st.max:.3f}" if row.n_seeds > 1 else f"{st.mean:.3f} (one seed)"
 
 
 def _span(values: list[float]) -> str:
@@ -41,20 +45,20 @@ def _span(values: list[float]) -> str:
 
 
 def _rel_checks(
-    pairs: list[tuple[str, dict, float | None]], what: str, many_seeds: bool = True
+    pairs: list[tuple[str, Row, float | None]], what: str, many_seeds: bool = True
 ) -> tuple[list[str], list[str]]:
     """(label, row, paper rel %) -> an agree and a disagree sentence on Ours' set size against UA;
     ``many_seeds``: the run has several seeds, so a one-seed row is said to be one."""
     smaller, larger = [], []
     for item in pairs:
-        (smaller if (item[1].get("rel") or {}).get("set_size", 0.0) < 0 else larger).append(item)
+        (smaller if (item[1].rel or {}).get("set_size", 0.0) < 0 else larger).append(item)
 
     def listing(items):
         return "; ".join(
             (f"{lab} " if lab else "")
-            + _pct(r["rel"]["set_size"])
-            + (" (one seed)" if many_seeds and r.get("n_seeds", 1) == 1 else "")
-            + (" (full sets, k > D)" if r.get("full_sets") else "")
+            + _pct(r.rel["set_size"])
+            + (" (one seed)" if many_seeds and r.n_seeds == 1 else "")
+            + (" (full sets, k > D)" if r.full_sets else "")
             + (f", paper {_pct(p)}" if p is not None else "")
             for lab, r, p in items
         )
@@ -64,14 +68,13 @@ def _rel_checks(
     return agree, differ
 
 
-def _set_size_checks(results: dict, main: str, many: bool) -> tuple[list[str], list[str]]:
-    t = results["tables"]
+def _set_size_checks(t: dict[str, Table], main: Group, many: bool) -> tuple[list[str], list[str]]:
     agree: list[str] = []
     differ: list[str] = []
     t1 = _rows(t["table1"])
-    cov = t["table1"]["coverage_target"]
-    if "pretrained" in t1 and "ua" in t1 and main in t1:
-        pre, ua, ours = (_mean(t1[g], "set_size") for g in ("pretrained", "ua", main))
+    cov = t["table1"].coverage_target
+    if PRE in t1 and UA in t1 and main in t1:
+        pre, ua, ours = (_mean(t1[g], "set_size") for g in (PRE, UA, main))
         p = PAPER_TABLE1_VALUES
         s = (
             f"set size of the pre-trained model {pre:.3f}, fine-tuned UA {ua:.3f}, CoFine {ours:.3f} (paper "
@@ -81,17 +84,17 @@ def _set_size_checks(results: dict, main: str, many: bool) -> tuple[list[str], l
             ("fine-tuning shrinks the prediction sets: " if max(ua, ours) < pre else "fine-tuning does not "
              "shrink the prediction sets of every method: ") + s
         )
-    if "ua" in t1 and main in t1:
+    if UA in t1 and main in t1:
         a, d = _rel_checks([("", t1[main], PAPER_REL["table1"]["set_size"])], f"at 1−α = {cov:g} (Table 1)", many)
-        seeds = f" — per seed {_seed_range(t1[main])} against UA's {_seed_range(t1['ua'])}" if many else ""
+        seeds = f" — per seed {_seed_range(t1[main])} against UA's {_seed_range(t1[UA])}" if many else ""
         agree += [x + seeds for x in a]
         differ += [x + seeds for x in d]
-    blocks = [(b["coverage_target"], _rows(b).get(main)) for b in t["table2"]["levels"]]
+    blocks = [(lvl, {r.group: r for r in rows}.get(main)) for lvl, rows in t["table2"].blocks]
     pairs = [(f"{lvl:g}", r, PAPER_REL["table2"].get(round(lvl, 4), {}).get("set_size")) for lvl, r in blocks if r]
     a, d = _rel_checks(pairs, "at the test-time levels 1−α of Table 2", many)
     agree, differ = agree + a, differ + d
-    t3 = [r for r in t["table3"]["rows"] if r["group"].startswith("cofine-l")]
-    pairs = [(r["label"], r, PAPER_REL["table3"].get(_lam(r["group"]), {}).get("set_size")) for r in t3]
+    t3 = [r for r in t["table3"].rows if r.group.method == "cofine"]
+    pairs = [(r.label, r, PAPER_REL["table3"].get(round(r.group.lam, 4), {}).get("set_size")) for r in t3]
     a, d = _rel_checks(pairs, "for the λ of Table 3", many)
     agree, differ = agree + a, differ + d
     t4 = _rows(t.get("table4"))
@@ -101,30 +104,26 @@ def _set_size_checks(results: dict, main: str, many: bool) -> tuple[list[str], l
     return agree, differ
 
 
-def _lam(group: str) -> float:
-    return round(float(group.split("-l", 1)[1]), 4)
-
-
-def _ui_check(t1: dict[str, dict], main: str) -> tuple[list[str], list[str]]:
-    if "ui" not in t1 or "ua" not in t1 or main not in t1:
+def _ui_check(t1: dict[Group, Row], main: Group) -> tuple[list[str], list[str]]:
+    if UI not in t1 or UA not in t1 or main not in t1:
         return [], []
-    ui = t1["ui"]
-    worst = _mean(ui, "set_size") > max(_mean(t1["ua"], "set_size"), _mean(t1[main], "set_size"))
+    ui = t1[UI]
+    worst = _mean(ui, "set_size") > max(_mean(t1[UA], "set_size"), _mean(t1[main], "set_size"))
     s = (
         f"UI (ConfTr) set size {_mean(ui, 'set_size'):.3f} (per seed {_seed_range(ui)}) against UA "
-        f"{_mean(t1['ua'], 'set_size'):.3f} and CoFine {_mean(t1[main], 'set_size'):.3f}; the paper reports UI "
+        f"{_mean(t1[UA], 'set_size'):.3f} and CoFine {_mean(t1[main], 'set_size'):.3f}; the paper reports UI "
         "collapsing to full sets (size 6)"
     )
     return ([f"UI is the worst fine-tuned method: {s}"], []) if worst else ([], [f"UI is not the worst: {s}"])
 
 
-def _help_checks(t1: dict[str, dict], main: str) -> tuple[list[str], list[str]]:
-    if "ua" not in t1 or main not in t1:
+def _help_checks(t1: dict[Group, Row], main: Group) -> tuple[list[str], list[str]]:
+    if UA not in t1 or main not in t1:
         return [], []
-    ua, ours = t1["ua"], t1[main]
+    ua, ours = t1[UA], t1[main]
     p = PAPER_TABLE1_VALUES
-    helps = [_mean(r, "help_rate") for g, r in t1.items() if g != "pretrained"]
-    vers = [_mean(r, "verification_rate") for g, r in t1.items() if g != "pretrained"]
+    helps = [_mean(r, "help_rate") for g, r in t1.items() if g != PRE]
+    vers = [_mean(r, "verification_rate") for g, r in t1.items() if g != PRE]
     paper = (
         f"paper {_rate(p['ua']['help_rate'])} / {_rate(p['ours']['help_rate'])} help and "
         f"{_rate(p['ua']['verification_rate'])} / {_rate(p['ours']['verification_rate'])} verification for "
@@ -136,15 +135,15 @@ def _help_checks(t1: dict[str, dict], main: str) -> tuple[list[str], list[str]]:
             f"{_span(vers)} for every fine-tuned method ({paper}), "
             "so the paper's headline help-rate gain cannot show at this scale"
         ]
-    rel = (ours.get("rel") or {}).get("help_rate")
+    rel = (ours.rel or {}).get("help_rate")
     s = f"CoFine's help rate {_rate(_mean(ours, 'help_rate'))} against UA's {_rate(_mean(ua, 'help_rate'))}, {_pct(rel)} ({paper})"
     return ([f"CoFine asks for help less often: {s}"], []) if rel is not None and rel < 0 else ([], [f"CoFine does not ask less: {s}"])
 
 
-def _coverage_checks(t1: dict[str, dict], main: str, target: float, n_val: int) -> tuple[list[str], list[str]]:
+def _coverage_checks(t1: dict[Group, Row], main: Group, target: float, n_val: int) -> tuple[list[str], list[str]]:
     se = math.sqrt(target * (1 - target) / max(1, n_val))
     low, ok = [], []
-    for g, lab in (("ua", "UA"), (main, "CoFine")):
+    for g, lab in ((UA, "UA"), (main, "CoFine")):
         if g in t1:
             c = _mean(t1[g], "coverage")
             if c < target:
@@ -162,19 +161,19 @@ def _coverage_checks(t1: dict[str, dict], main: str, target: float, n_val: int) 
     return agree, differ
 
 
-def prior_diagnosis(results: dict, main: str) -> str:
+def prior_diagnosis(a: Analysis, main: Group) -> str:
     """A sentence when fine-tuned models rank one action first at ≥ 90 % of the validation steps."""
-    models, groups = results.get("models", {}), results.get("groups", {})
+    models = a.models
     parts, total, expert_share, action = [], 0, 0.0, None
-    for g, lab in (("ua", "UA"), (main, "CoFine")):
-        counts = [models[n]["argmax_counts"]["val"] for n in groups.get(g, {}).get("models", [])
-                  if "argmax_counts" in models.get(n, {})]
+    for g, lab in ((UA, "UA"), (main, "CoFine")):
+        names = a.groups[g].models if g in a.groups else []
+        counts = [models[n]["argmax_counts"]["val"] for n in names if "argmax_counts" in models.get(n, {})]
         if not counts:
             continue
         total = sum(counts[0])
         tops = [max(c) for c in counts]
         action = max(range(len(counts[0])), key=lambda a: sum(c[a] for c in counts))
-        expert = models[groups[g]["models"][0]]["expert_counts"]["val"]
+        expert = models[names[0]]["expert_counts"]["val"]
         expert_share = expert[action] / max(1, sum(expert))
         parts.append((lab, tops))
     if not parts or all(max(t) < 0.9 * total for _, t in parts):
@@ -190,18 +189,18 @@ def prior_diagnosis(results: dict, main: str) -> str:
 
 def compare_with_paper(results: dict) -> tuple[list[str], list[str], str]:
     """(agrees, does not, diagnosis) sentences for a run's results, against the paper's Tables 1–4."""
-    cfg = results["config"]
-    main = f"cofine-l{cfg['methods']['main_lambda']:g}"
-    t1 = _rows(results["tables"]["table1"])
-    target = results["tables"]["table1"]["coverage_target"]
-    agree, differ = _set_size_checks(results, main, len(cfg["methods"]["seeds"]) > 1)
+    cfg, res = results["config"], Analysis.from_json(results)
+    main = Group("cofine", cfg["methods"]["main_lambda"])
+    t1 = _rows(res.tables["table1"])
+    target = res.tables["table1"].coverage_target
+    agree, differ = _set_size_checks(res.tables, main, len(cfg["methods"]["seeds"]) > 1)
     for a, d in (
         _ui_check(t1, main),
         _help_checks(t1, main),
         _coverage_checks(t1, main, target, cfg["data"]["n_val"]),
     ):
         agree, differ = agree + a, differ + d
-    return agree, differ, prior_diagnosis(results, main)
+    return agree, differ, prior_diagnosis(res, main)
 
 
 def render_comparison(results: dict) -> str:

@@ -7,6 +7,8 @@ matmuls (AMX / AVX512-BF16), fp32 otherwise. Gemma 3 is never run in fp16 (its a
 from __future__ import annotations
 
 import functools
+import os
+import platform
 from pathlib import Path
 
 import torch
@@ -65,3 +67,29 @@ def resolve_dtype(dtype: str | None, device: torch.device, model_type: str = "")
             f"--dtype fp16 is not allowed for {model_type} models (Gemma overflows in fp16); use --dtype bf16 or fp32"
         )
     return DTYPES[dtype]
+
+
+def available_cores() -> int:
+    """CPU cores this process may run on (its affinity mask where the OS has one)."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
+def machine_description() -> str:
+    """CPU/GPU of this machine in words, for the report header."""
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    n = available_cores()
+    gpu = f", GPU {torch.cuda.get_device_name(0)}" if torch.cuda.is_available() else ", no GPU"
+    return f"{cpu} ({n} cores available){gpu}, {platform.system()} {platform.release()}"
+
+
+def set_threads(n: int | None) -> None:
+    """torch.set_num_threads(n) unless n is None (also the initializer of parallel sweep workers)."""
+    if n is not None:
+        torch.set_num_threads(n)

@@ -304,3 +304,34 @@ def _cast_base(peft_model, dev: torch.device, dtype: torch.dtype):
         for p in peft_model.parameters():
             p.data = p.data.to(dev, dtype=torch.float32 if p.requires_grad else dtype)
     return peft_model
+
+
+def resolve_model(model: str | None, fallback: str | None) -> tuple[str | None, str | None]:
+    """Pick the model to load: ``model`` if it is local (path or HF cache), else ``fallback`` if set.
+
+    Returns (model_to_load, note) where note explains a fallback. ``None``/"embedded"/"tiny" are always local.
+    """
+    if model is None or model == "embedded" or is_tiny_model(model):
+        return model, None
+    if Path(model).expanduser().exists():
+        return str(Path(model).expanduser()), None
+    if fallback is None:
+        return model, None
+    if "/" in model and not model.startswith((".", "/", "~")) and _in_hf_cache(model):
+        return model, None
+    return fallback, (
+        f"model '{model}' is not a local path nor in the Hugging Face cache; using fallback_model "
+        f"'{fallback}' (download it first, e.g. `huggingface-cli download {model}`, or pass model=PATH)"
+    )
+
+
+def _in_hf_cache(repo_id: str) -> bool:
+    try:
+        from huggingface_hub import try_to_load_from_cache
+    except ImportError:  # pragma: no cover - transformers depends on huggingface_hub
+        return False
+    try:
+        hit = try_to_load_from_cache(repo_id, "config.json")
+    except Exception:  # malformed id etc.: not cached
+        return False
+    return isinstance(hit, str)

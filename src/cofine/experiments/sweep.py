@@ -1,0 +1,524 @@
+"""The sweep of paper §4: the plan of sub-runs with their dependencies, and one scheduler that runs it.
+
+Sub-runs (each resumable, each with its own done-marker ``done/<kind>-<name>.json``):
+  data/<split>        train, cal, val from D (babyai) and ood = val from D′ (minicity) (§4.1, §4.4);
+                      cal_train = the first n_cal_train of cal, for δ inside fine-tuning (optional);
+                      prefix-train = the frozen layers' activations of every training prompt (lora.top_layers)
+  train/<model>       UA, UI and CoFine(λ) fine-tuned with each seed (Algorithm 2); warm-s<seed> = the
+                      shared cross-entropy warm start every model of that seed forks from (warm_start)
+  score/<model>       g(·|ℓ) of a model on cal, val and ood (the pre-trained model too)
+
+A sub-run with a marker is reused, never re-run or overwritten; one without is (re)started, and the stage
+resumes what it left on disk (e.g. the training checkpoint). The same scheduler runs one sub-run at a time
+in this process or P at a time in worker processes; the ETA comes from the measured sub-run times only.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from concurrent.futures import FIRST_COMPLETED, Future, wait
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+from cofine.errors import CofineError
+from cofine.experiments.config import ExperimentConfig, train_value
+from cofine.io import DiskFullError, atomic_write_json, is_disk_full, read_json_object
+
+DATA_SPLITS = ("train", "cal", "val", "ood")
+SCORED_SPLITS = ("cal", "val", "ood")
+
+
+@dataclass(frozen=True)
+class Group:
+    """Models that differ only in their seed: one row of a table (``lam`` only for CoFine)."""
+
+    method: str  # pretrained | ua | ui | cofine | warm
+    lam: float | None = None
+
+    @property
+    def key(self) -> str:
+        """``pretrained``, ``ua``, ``ui``, ``cofine-l0.1``: the group's name in results.json."""
+        return f"cofine-l{self.lam:g}" if self.method == "cofine" else self.method
+
+    @property
+    def label(self) -> str:
+        if self.method == "cofine":
+            return f"CoFine λ={self.lam:g}"
+        return {"pretrained": "Pre-trained", "ua": "UA", "ui": "UI", "warm": "warm start"}[self.method]
+
+    @property
+    def rank(self) -> tuple[int, float]:
+        """Plot and table order: pre-trained, UA, UI, then CoFine by λ."""
+        return {"pretrained": 0, "ua": 1, "ui": 2}.get(self.method, 3), self.lam or 0.0
+
+    @classmethod
+    def parse(cls, key: str) -> Group:
+        """The inverse of :attr:`key` (results.json written earlier names groups by key)."""
+        if key.startswith("cofine-l"):
+            return cls("cofine", float(key.removeprefix("cofine-l")))
+        return cls(key)
+
+
+@dataclass(frozen=True)
+class Model:
+    """One model of the sweep: ``method`` trained with ``lam`` (the loss's λ) and ``seed``."""
+
+    method: str
+    lam: float | None
+    seed: int | None
+
+    @property
+    def name(self) -> str:
+        """``pretrained``, ``ua-l0-s0``, ``ui-l1-s0`` (``ui-s0`` when λ is the default), ``cofine-l0.1-s0``,
+        ``warm-s0``."""
+        if self.method == "pretrained":
+            return "pretrained"
+        if self.method == "warm":
+            return f"warm-s{self.seed}"
+        lam = "0" if self.method == "ua" else None if self.lam is None else f"{self.lam:g}"
+        return f"{self.method}{'' if lam is None else '-l' + lam}-s{self.seed}"
+
+    @property
+    def group(self) -> Group:
+        return Group(self.method, self.lam if self.method == "cofine" else None)
+
+
+PRETRAINED = Model("pretrained", None, None)
+
+
+@dataclass
+class SubRun:
+    """One resumable unit of the sweep; ``spec`` is everything its output depends on."""
+
+    kind: str  # data | train | score
+    name: str
+    spec: dict[str, Any]
+    deps: tuple[str, ...] = ()
+    model: Model | None = None  # train and score sub-runs
+
+    @property
+    def key(self) -> str:
+        return f"{self.kind}/{self.name}"
+
+
+class Stages(Protocol):
+    """What the sweep needs from the layers below (``stages.RealStages``; the tests' fake)."""
+
+    def __call__(self, sr: SubRun, out: Path) -> dict:
+        """Execute one sub-run into ``out``; returns a JSON-able summary for its done-marker."""
+
+    def check(self, subruns: list[SubRun], out: Path) -> None:
+        """Validate every sub-run's config before the run folder is claimed (a bad key fails early)."""
+
+    def worker_init(self) -> None:
+        """Runs first in every worker process (e.g. torch threads)."""
+
+    def train_steps(self, spec: dict, out: Path) -> tuple[int, int]:
+        """(optimizer steps, δ recalibrations) of a training spec, for ``--plan``'s a-priori figure."""
+
+    def machine(self) -> str:
+        """This machine in words, for the report."""
+
+
+def trained_models(cfg: ExperimentConfig) -> list[Model]:
+    """Every fine-tuned model of the sweep (§4.1 baselines and Table 3's λ), in plan order."""
+    m = cfg.methods
+    out = [Model("ua", 0.0, s) for s in m.seeds]
+    if m.ui:
+        out += [Model("ui", m.ui_lambda, s) for s in m.seeds]
+    for lam in m.cofine_lambdas:
+        seeds = m.seeds if lam == m.main_lambda or m.ablation_seeds is None else m.ablation_seeds
+        out += [Model("cofine", lam, s) for s in seeds]
+    return out
+
+
+def scored_splits(cfg: ExperimentConfig) -> list[str]:
+    return [s for s in SCORED_SPLITS if s != "ood" or cfg.data.n_ood > 0]
+
+
+def _data_spec(cfg: ExperimentConfig, split: str) -> dict[str, Any]:
+    d = cfg.data
+    n = {"train": d.n_train, "cal": d.n_cal, "val": d.n_val, "ood": d.n_ood}[split]
+    return {"distribution": "minicity" if split == "ood" else "babyai", "split": "val" if split == "ood" else split,
+            "n": n, "seed": d.seed, "families": d.families, "horizon_cap": d.horizon_cap}
+
+
+def plan_subruns(cfg: ExperimentConfig, model: str | None) -> list[SubRun]:
+    """All sub-runs in dependency order; ``model`` is the resolved base model to load."""
+    splits = scored_splits(cfg)
+    base = {"model": model, "dtype": cfg.dtype, "style": cfg.style}
+    subs = [SubRun("data", s, _data_spec(cfg, s)) for s in DATA_SPLITS if _data_spec(cfg, s)["n"] > 0]
+    cal = "cal"
+    if cfg.data.n_cal_train is not None and cfg.data.n_cal_train < cfg.data.n_cal:
+        cal = "cal_train"
+        subs.append(SubRun("data", cal, {"subset_of": "cal", "n": cfg.data.n_cal_train}, ("data/cal",)))
+    data_keys = tuple(f"data/{s}" for s in splits)
+    if cfg.methods.pretrained:
+        spec = {**base, "adapter": None, "splits": splits}
+        subs.append(SubRun("score", "pretrained", spec, data_keys, PRETRAINED))
+    train_deps: tuple[str, ...] = ("data/train", f"data/{cal}")
+    top_layers = train_value(cfg, "lora.top_layers")
+    if top_layers is not None:  # h_N of every training prompt once, before any training run needs it
+        subs.append(SubRun("data", "prefix-train", {**base, "prefix_of": "train", "top_layers": top_layers},
+                           ("data/train",)))
+        train_deps = (*train_deps, "data/prefix-train")
+    common = {**base, "alpha": round(1.0 - cfg.eval.coverage, 10), "cal": cal, "train": cfg.train}
+    warm = cfg.warm_start.enabled
+    if warm:  # one cross-entropy warm start per seed; every model of that seed forks from it
+        for seed in sorted({tm.seed for tm in trained_models(cfg)}):
+            w = Model("warm", 0.0, seed)
+            spec = {**common, "method": "ua", "lambda": 0.0, "seed": seed, "train_extra": cfg.warm_start.train}
+            subs.append(SubRun("train", w.name, spec, train_deps, w))
+    for tm in trained_models(cfg):
+        spec = {**common, "method": tm.method, "lambda": tm.lam, "seed": tm.seed}
+        deps = train_deps
+        if warm:
+            w = Model("warm", 0.0, tm.seed)
+            spec["init"] = f"runs/{w.name}/adapter"
+            deps = (*train_deps, f"train/{w.name}")
+        subs.append(SubRun("train", tm.name, spec, deps, tm))
+        sspec = {**base, "adapter": f"runs/{tm.name}/adapter", "splits": splits}
+        subs.append(SubRun("score", tm.name, sspec, (f"train/{tm.name}", *data_keys), tm))
+    return subs
+
+
+# ----------------------------------------------------------------- the a-priori figure of --plan
+
+STEPS_PER_SCENARIO = 8.5  # rough mean horizon of D
+# Rough seconds per unit for one of two sub-runs at a time (one thread each), from `cofine experiment
+# quick` on the 2-core AMX CPU with the embedded 270M (2026-12-15, docs/experiments.md): one focus prompt
+# through every layer (pre-trained scoring 0.145 s, frozen prefix 0.109 s) / through the top 4 layers over
+# cached activations (0.038 s), one training example with all-layer LoRA (~0.5 s, 2 ex/s) / top 4 layers
+# (0.2 s, 4.4-5.3 ex/s), one generated scenario. Only `--plan` uses them.
+A_PRIORI_COSTS = {
+    "cpu": {"prompt": 0.13, "prompt_top": 0.04, "example": 0.5, "example_top": 0.2, "scenario": 0.005},
+    "cuda": {"prompt": 0.01, "prompt_top": 0.005, "example": 0.04, "example_top": 0.02, "scenario": 0.005},
+    "tiny": {"prompt": 0.004, "prompt_top": 0.004, "example": 0.0125, "example_top": 0.0125, "scenario": 0.005},
+}
+
+
+def a_priori_seconds(sr: SubRun, cfg: ExperimentConfig, costs: dict[str, float],
+                     train_steps: Callable[[dict], tuple[int, int]]) -> float:
+    """A rough cost of one sub-run from :data:`A_PRIORI_COSTS` (``--plan`` only; the ETA is measured)."""
+    top = train_value(cfg, "lora.top_layers") is not None
+    prompt = costs["prompt_top" if top else "prompt"]
+    if sr.kind == "data":
+        if "prefix_of" in sr.spec:
+            return STEPS_PER_SCENARIO * cfg.data.n_train * costs["prompt"]
+        return sr.spec["n"] * costs["scenario"]
+    if sr.kind == "score":
+        n = sum(_data_spec(cfg, s)["n"] for s in sr.spec["splits"]) * STEPS_PER_SCENARIO
+        return n * (costs["prompt"] if sr.model == PRETRAINED else prompt)
+    steps, recal = train_steps(sr.spec)
+    batch = train_value(cfg, "optim.batch_size") or 4
+    n_cal = cfg.data.n_cal_train or cfg.data.n_cal
+    return steps * batch * costs["example_top" if top else "example"] + (recal + 1) * STEPS_PER_SCENARIO * n_cal * prompt
+
+
+# ----------------------------------------------------------------- done-markers
+
+def marker_path(out: Path, sr: SubRun) -> Path:
+    return out / "done" / f"{sr.kind}-{sr.name}.json"
+
+
+def _jsonable(x: Any) -> Any:
+    return json.loads(json.dumps(x, sort_keys=True))
+
+
+def read_marker(out: Path, sr: SubRun) -> dict | None:
+    """The done-marker of ``sr`` or None; a marker written for another spec is an error (never re-run)."""
+    p = marker_path(out, sr)
+    if not p.is_file():
+        return None
+    m = read_json_object(p, f"done-marker of sub-run {sr.key}",
+                         fix=f"delete it to re-run sub-run {sr.key} (its outputs are kept)")
+    if _jsonable(m.get("spec")) != _jsonable(sr.spec):
+        raise CofineError(
+            f"sub-run {sr.key} in {out} finished with a different spec than planned now; "
+            "use a new --out (finished sub-runs are never overwritten)"
+        )
+    return m
+
+
+def run_one(execute: Callable[[SubRun, Path], dict], sr: SubRun, out: Path) -> dict:
+    """Execute ``sr`` and write its done-marker (in this process or in a worker, so a finished sub-run's
+    marker is on disk at once); a full disk becomes a DiskFullError naming the sub-run and the fix."""
+    t = time.monotonic()
+    try:
+        summary = execute(sr, out)
+        m = {"key": sr.key, "spec": sr.spec, "meta": asdict(sr.model) if sr.model else {},
+             "elapsed_s": time.monotonic() - t, "summary": summary}
+        atomic_write_json(marker_path(out, sr), _jsonable(m))
+    except BaseException as e:
+        if is_disk_full(e) and not isinstance(e, DiskFullError):
+            raise DiskFullError(
+                f"disk full while running sub-run {sr.key} in {out}: free space on that disk and run the "
+                f"same command again (finished sub-runs are kept and reused, {sr.key} resumes)"
+            ) from e
+        raise
+    return m
+
+
+# ----------------------------------------------------------------- progress with a measured ETA
+
+def hms(s: float) -> str:
+    s = int(max(0, round(s)))
+    return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}"
+
+
+def eta_class(sr: SubRun) -> str:
+    """Sub-runs whose measured times predict each other: warm starts and the frozen-prefix pass apart."""
+    if sr.kind == "train" and sr.model is not None and sr.model.method == "warm":
+        return "train-warm"
+    if sr.kind == "data" and "prefix_of" in sr.spec:
+        return "data-prefix"
+    if sr.kind == "score" and sr.model == PRETRAINED:
+        return "score-pretrained"
+    return sr.kind
+
+
+@dataclass
+class Progress:
+    """``[i/N] kind name: what (elapsed, ETA)`` lines; the ETA is the mean measured time of each class of
+    sub-run (``eta_class``) for every unfinished one, less what the running ones have run, divided by the
+    sub-runs at a time. Until a class has been timed, the ETA is a lower bound and says so."""
+
+    subruns: list[SubRun]
+    parallel: int = 1
+    stream: Any = None
+    t0: float = field(default_factory=time.monotonic)
+    measured: dict[str, list[float]] = field(default_factory=dict)
+    running: dict[str, float] = field(default_factory=dict)  # key -> start
+    finished: set[str] = field(default_factory=set)
+
+    def record(self, sr: SubRun, elapsed: float | None) -> None:
+        """``sr`` is done; ``elapsed`` (also of one done in an earlier invocation) times its class."""
+        self.finished.add(sr.key)
+        self.running.pop(sr.key, None)
+        if elapsed:
+            self.measured.setdefault(eta_class(sr), []).append(elapsed)
+
+    def eta(self) -> tuple[float, list[str]]:
+        """(seconds, the classes not timed yet whose sub-runs are not counted)."""
+        now, total, unknown = time.monotonic(), 0.0, []
+        for s in self.subruns:
+            times = self.measured.get(eta_class(s))
+            if s.key in self.finished:
+                continue
+            if not times:
+                unknown.append(eta_class(s))
+                continue
+            total += max(0.0, sum(times) / len(times) - (now - self.running.get(s.key, now)))
+        return total / max(1, self.parallel), sorted(set(unknown))
+
+    def say(self, i: int, sr: SubRun, what: str) -> None:
+        if what == "started":
+            self.running[sr.key] = time.monotonic()
+        eta, unknown = self.eta()
+        if not unknown:
+            est = f"ETA {hms(eta)}"
+        else:
+            est = f"ETA > {hms(eta)}, " if eta > 0 else "ETA: "
+            est += f"no {', '.join(unknown)} sub-run timed yet"
+        n = len(self.subruns)
+        self.print(f"[{i:>{len(str(n))}}/{n}] {sr.kind} {sr.name}: {what} "
+                   f"(elapsed {hms(time.monotonic() - self.t0)}, {est})")
+
+    def print(self, msg: str) -> None:
+        if self.stream is not False:
+            print(msg, file=self.stream or sys.stderr, flush=True)
+
+
+# ----------------------------------------------------------------- the scheduler
+
+class _Inline:
+    """A one-at-a-time executor in this process, with the pool's submit/shutdown interface."""
+
+    def submit(self, fn: Callable, *args: Any) -> Future:
+        fut: Future = Future()
+        fut.set_result(fn(*args))  # an exception propagates at once, as in a plain loop
+        return fut
+
+    def shutdown(self, wait: bool = True, cancel_futures: bool = False) -> None:
+        pass
+
+
+def run_sweep(subruns: list[SubRun], out: Path, stages: Stages, parallel: int = 1,
+              progress: Progress | None = None) -> dict[str, dict]:
+    """Run every sub-run not yet done, up to ``parallel`` at a time, each as soon as its dependencies are
+    done (plan order otherwise); returns {key: marker + {"ran": bool}} for every sub-run.
+
+    ``parallel`` > 1 runs each sub-run in its own spawned worker process (``stages.worker_init`` first).
+    On an error no new sub-run starts, the running ones finish (their markers are kept), then the first
+    error is raised. Ctrl-C or SIGTERM stops the workers at once; a worker that dies (killed, out of
+    memory) becomes a CofineError naming the sub-runs that were running. Run the same command again to
+    resume.
+    """
+    prog = progress or Progress(subruns, parallel)
+    markers: dict[str, dict] = {}
+    pending: list[tuple[int, SubRun]] = []
+    for i, sr in enumerate(subruns, 1):
+        m = read_marker(out, sr)
+        if m is None:
+            pending.append((i, sr))
+            continue
+        markers[sr.key] = {**m, "ran": False}
+        prog.record(sr, m.get("elapsed_s"))
+        prog.say(i, sr, "done earlier, reused")
+    planned = {sr.key for sr in subruns}
+    for _, sr in pending:
+        missing = [d for d in sr.deps if d not in planned]
+        if missing:
+            raise CofineError(f"sub-run {sr.key} needs {', '.join(missing)}, which the plan does not hold")
+    if pending:
+        with _executor(parallel, stages) as pool:  # an exception inside terminates the workers
+            error = _schedule(pool, pending, out, stages, parallel, prog, markers)
+        if error is not None:  # raised after the pool closed normally: every sub-run that ran has finished
+            raise error
+    prog.print(f"all {len(subruns)} sub-runs done (elapsed {hms(time.monotonic() - prog.t0)})")
+    return markers
+
+
+def _schedule(pool, pending: list, out: Path, stages: Stages, parallel: int, prog: Progress,
+              markers: dict) -> BaseException | None:
+    """Submit ready sub-runs until none is left; returns the first sub-run error (a cycle is one)."""
+    from concurrent.futures.process import BrokenProcessPool
+
+    running: dict[Future, tuple[int, SubRun]] = {}
+    error: BaseException | None = None
+    try:
+        while pending or running:
+            while error is None and len(running) < parallel:
+                ready = next(((i, sr) for i, sr in pending if all(d in markers for d in sr.deps)), None)
+                if ready is None:
+                    break
+                pending.remove(ready)
+                prog.say(*ready, "started")
+                running[pool.submit(run_one, stages, ready[1], out)] = ready
+                error = _collect(running, prog, markers, error)  # inline: already done
+            if not running:
+                break
+            wait(running, return_when=FIRST_COMPLETED)
+            error = _collect(running, prog, markers, error)
+    except BrokenProcessPool:
+        lost = [sr.key for fut, (i, sr) in running.items() if not _harvest(fut, i, sr, prog, markers)]
+        raise CofineError(
+            f"a worker process died while running {', '.join(lost) or 'a sub-run'} (killed or out of memory?); "
+            "run the same command again to resume (finished sub-runs are kept), with runtime.parallel=1 if "
+            "memory is short"
+        ) from None
+    if error is None and pending:
+        error = CofineError(
+            f"sub-runs {', '.join(sr.key for _, sr in pending)} wait on each other (a cycle in the plan's deps)"
+        )
+    return error
+
+
+def _collect(running: dict, prog: Progress, markers: dict, error: BaseException | None) -> BaseException | None:
+    """Record and drop every finished future (a broken pool propagates); returns the first sub-run error
+    (``error`` if one came before)."""
+    from concurrent.futures.process import BrokenProcessPool
+
+    for fut in [f for f in running if f.done()]:
+        i, sr = running[fut]
+        exc = fut.exception()
+        if isinstance(exc, BrokenProcessPool):
+            raise exc  # ``fut`` stays in ``running``: it is named by the caller
+        del running[fut]
+        if exc is not None:
+            prog.say(i, sr, f"failed: {exc}")
+            error = error or exc
+        else:
+            _finished(fut.result(), i, sr, prog, markers)
+    return error
+
+
+def _harvest(fut: Future, i: int, sr: SubRun, prog: Progress, markers: dict) -> bool:
+    """After a broken pool: record ``fut`` if it had finished well; False if its sub-run was lost."""
+    if fut.done() and not fut.cancelled() and fut.exception() is None:
+        _finished(fut.result(), i, sr, prog, markers)
+        return True
+    return False
+
+
+def _finished(m: dict, i: int, sr: SubRun, prog: Progress, markers: dict) -> None:
+    markers[sr.key] = {**m, "ran": True}
+    prog.record(sr, m["elapsed_s"])
+    prog.say(i, sr, f"finished in {hms(m['elapsed_s'])}")
+
+
+@contextlib.contextmanager
+def _executor(parallel: int, stages: Stages) -> Iterator[Any]:
+    """This process for ``parallel`` = 1; else a pool of spawned workers, one sub-run per worker process
+    (what a finished one held, a model and its activations, goes back to the OS). Leaving on an exception
+    (Ctrl-C, SIGTERM, a dead worker) terminates the workers instead of waiting for them."""
+    if parallel <= 1:
+        yield _Inline()
+        return
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    ctx = multiprocessing.get_context("spawn")  # fork after torch's thread pools can hang the child
+    before = set(multiprocessing.active_children())
+    pool = ProcessPoolExecutor(max_workers=parallel, mp_context=ctx, initializer=stages.worker_init,
+                               max_tasks_per_child=1)
+    try:
+        with _sigterm_as_interrupt():
+            yield pool
+    except BaseException:
+        workers = [p for p in multiprocessing.active_children() if p not in before]
+        pool.shutdown(wait=False, cancel_futures=True)
+        for p in workers:
+            p.terminate()
+        for p in workers:
+            p.join(timeout=10)
+        raise
+    pool.shutdown(wait=True)
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt() -> Iterator[None]:
+    """While active (main thread only), SIGTERM raises KeyboardInterrupt so the workers get stopped."""
+
+    def _raise(signum, frame):
+        raise KeyboardInterrupt
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.signal(signal.SIGTERM, _raise)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
+def a_priori_costs(cfg: ExperimentConfig) -> dict[str, float]:
+    """The row of :data:`A_PRIORI_COSTS` for this config's model and machine."""
+    from cofine.scoring import is_tiny_model
+
+    if is_tiny_model(cfg.model):
+        return A_PRIORI_COSTS["tiny"]
+    import torch
+
+    return A_PRIORI_COSTS["cuda" if torch.cuda.is_available() else "cpu"]
+
+
+def plan_lines(subruns: list[SubRun], cfg: ExperimentConfig, stages: Stages, out: Path) -> list[str]:
+    """``--plan``: every sub-run with its a-priori minutes and a rough total for ``runtime.parallel``."""
+    costs = a_priori_costs(cfg)
+    secs = [a_priori_seconds(sr, cfg, costs, lambda spec: stages.train_steps(spec, out)) for sr in subruns]
+    lines = [f"{i:>3}. {sr.key:<28} ~{s / 60:6.1f} min" for i, (sr, s) in enumerate(zip(subruns, secs, strict=True), 1)]
+    p = cfg.runtime.parallel
+    at_once = f", {p} sub-runs at a time" if p > 1 else ""
+    lines.append(f"total ~{math.ceil(sum(secs) / p / 60)} min (a-priori estimate from A_PRIORI_COSTS{at_once}; "
+                 "the sweep's own ETA is measured)")
+    return lines
