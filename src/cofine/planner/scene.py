@@ -19,6 +19,8 @@ from typing import Any
 
 import numpy as np
 
+from cofine.prompts.observation import offset_parts
+
 # minigrid's agent_dir: 0 = +x (east), 1 = +y (south, down the screen), 2 = west, 3 = north
 HEADINGS: tuple[str, ...] = ("east (right)", "south (down)", "west (left)", "north (up)")
 ARROWS: tuple[str, ...] = (">", "v", "<", "^")
@@ -57,12 +59,7 @@ class Scene:
 
 
 def _offset(forward: int, right: int) -> str:
-    parts = []
-    if forward:
-        parts.append(f"{abs(forward)} {'ahead' if forward > 0 else 'behind'}")
-    if right:
-        parts.append(f"{abs(right)} {'right' if right > 0 else 'left'}")
-    return ", ".join(parts) or "here"
+    return ", ".join(offset_parts(forward, right, ahead=("ahead", "behind"))) or "here"
 
 
 def render_grid(env: Any) -> tuple[tuple[str, ...], tuple[str, ...]]:

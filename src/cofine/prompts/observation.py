@@ -50,14 +50,19 @@ def _steps(n: int) -> str:
     return f"{n} step" if n == 1 else f"{n} steps"
 
 
-def paper_offset(forward: int, right: int) -> str:
-    """'2 steps back and 1 step left', '4 steps forward', '5 steps right', ..."""
+def offset_parts(forward: int, right: int, count=str, ahead: tuple[str, str] = ("forward", "back")) -> list[str]:
+    """The non-zero parts of an egocentric offset: ['2 back', '1 left'] (``count`` writes the number)."""
     parts = []
     if forward:
-        parts.append(f"{_steps(abs(forward))} {'forward' if forward > 0 else 'back'}")
+        parts.append(f"{count(abs(forward))} {ahead[0] if forward > 0 else ahead[1]}")
     if right:
-        parts.append(f"{_steps(abs(right))} {'right' if right > 0 else 'left'}")
-    return " and ".join(parts)
+        parts.append(f"{count(abs(right))} {'right' if right > 0 else 'left'}")
+    return parts
+
+
+def paper_offset(forward: int, right: int) -> str:
+    """'2 steps back and 1 step left', '4 steps forward', '5 steps right', ..."""
+    return " and ".join(offset_parts(forward, right, _steps))
 
 
 def paper_observation(percepts: Sequence[Sequence], carrying: str | None, mission: str = "") -> str:
@@ -70,12 +75,7 @@ def paper_observation(percepts: Sequence[Sequence], carrying: str | None, missio
 
 def compact_offset(forward: int, right: int) -> str:
     """'4 forward 1 right', '2 back', '5 right', ..."""
-    parts = []
-    if forward:
-        parts.append(f"{abs(forward)} {'forward' if forward > 0 else 'back'}")
-    if right:
-        parts.append(f"{abs(right)} {'right' if right > 0 else 'left'}")
-    return " ".join(parts)
+    return " ".join(offset_parts(forward, right))
 
 
 def compact_observation(percepts: Sequence[Sequence], carrying: str | None, mission: str = "") -> str:
