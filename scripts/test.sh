@@ -3,7 +3,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
-# The browser test (tests/test_help_browser.py) drives Debian's chromium; install it when missing (as root,
+# The browser test (tests/webhelp/test_help_browser.py) drives Debian's chromium; install it when missing (as root,
 # as in CI). Without it that one test is skipped, so in CI a failed install fails the run.
 if ! command -v chromium >/dev/null 2>&1 && command -v apt-get >/dev/null 2>&1 && [ "$(id -u)" = 0 ]; then
     echo "installing chromium for the browser test (apt-get)" >&2

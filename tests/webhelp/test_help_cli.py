@@ -8,9 +8,9 @@ import socket
 import time
 
 import pytest
+from web_run import GOTO, PlanProcess, api, expert_plan, http, make_tiny_calibration, wait_question
 
 from cofine.cli.main import main
-from web_run import GOTO, PlanProcess, api, expert_plan, http, make_tiny_calibration, wait_question
 
 
 def test_port_in_use_fails_before_anything_is_written(tmp_path, capsys, make_scores):

@@ -18,7 +18,6 @@ import time
 from pathlib import Path
 
 import pytest
-
 from web_run import GOTO, PlanProcess, expert_plan, make_tiny_calibration
 
 CHROMIUM = shutil.which("chromium") or ("/usr/bin/chromium" if Path("/usr/bin/chromium").exists() else None)

@@ -63,7 +63,7 @@ def _readme_script():
     """scripts/readme_results.py as a module (it writes the README's results block)."""
     import importlib.util
 
-    spec = importlib.util.spec_from_file_location("readme_results", Path(__file__).parents[1] / "scripts/readme_results.py")
+    spec = importlib.util.spec_from_file_location("readme_results", Path(__file__).parents[2] / "scripts/readme_results.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
