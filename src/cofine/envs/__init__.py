@@ -12,33 +12,11 @@ first, use ``gymnasium.make("cofine.envs:cofine/BabyAI-v0")``.
 
 from __future__ import annotations
 
-import gymnasium
-
+from cofine.envs.dataset import generate_dataset
 from cofine.envs.levels import FAMILIES, BabyAILevel, MiniCityLevel
 from cofine.envs.objects import DISTRIBUTIONS, display_name
 from cofine.envs.percepts import percepts
-
-_PREFIX = {"babyai": "BabyAI", "minicity": "MiniCity"}
-_ENTRY = {"babyai": "cofine.envs.levels:BabyAILevel", "minicity": "cofine.envs.levels:MiniCityLevel"}
-
-
-def env_id(distribution: str, family: str | None = None) -> str:
-    """The registered gymnasium id of a distribution, optionally restricted to one family."""
-    name = _PREFIX[distribution] + (f"-{family}" if family else "")
-    return f"cofine/{name}-v0"
-
-
-def _register() -> None:
-    for dist in DISTRIBUTIONS:
-        for family in (None, *FAMILIES):
-            eid = env_id(dist, family)
-            if eid not in gymnasium.registry:
-                gymnasium.register(id=eid, entry_point=_ENTRY[dist], kwargs={"family": family})
-
-
-_register()
-
-from cofine.envs.dataset import generate_dataset  # noqa: E402  (needs the registration above)
+from cofine.envs.registry import env_id  # importing it registers the gymnasium ids
 
 __all__ = [
     "DISTRIBUTIONS",

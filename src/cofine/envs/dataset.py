@@ -22,6 +22,7 @@ from cofine.envs.dataset_file import SCHEMA, check_record, read_dataset  # noqa:
 from cofine.envs.expert import PlanRejected, solve
 from cofine.envs.levels import FAMILIES
 from cofine.envs.objects import DISTRIBUTIONS, check_distribution
+from cofine.envs.registry import env_id
 from cofine.errors import CofineError
 
 SPLITS: tuple[str, ...] = ("train", "cal", "val")
@@ -58,7 +59,6 @@ def check_families(families: Sequence[str] | None) -> tuple[str, ...]:
 
 def _solve(job: tuple[str, str, int, int, str, int]) -> tuple[int, dict | None, dict[str, int]]:
     """Worker: record ``i`` (or None if all its candidate seeds fail) and its rejection counts."""
-    from cofine.envs import env_id
 
     distribution, split, i, base, family, horizon_cap = job
     eid = env_id(distribution, family)

@@ -16,6 +16,7 @@ from typing import Any
 import gymnasium
 from minigrid.utils.baby_ai_bot import BabyAIBot
 
+import cofine.envs.registry  # noqa: F401  (registers the gymnasium ids make_env opens)
 from cofine.actions import NUM_ACTIONS
 from cofine.envs.percepts import percepts
 
@@ -57,8 +58,6 @@ def make_env(env_id: str, role: str = "replay") -> Any:
     instance is as fresh as a new one; the bot and the replay never share an instance.
     """
     if (env_id, role) not in _ENVS:
-        import cofine.envs  # noqa: F401  (registers the ids)
-
         _ENVS[env_id, role] = gymnasium.make(env_id)
     return _ENVS[env_id, role]
 

@@ -1,0 +1,36 @@
+"""The gymnasium ids of the scenario families (namespace ``cofine``), registered on import::
+
+    cofine/BabyAI-v0                 family drawn uniformly by the env's RNG
+    cofine/BabyAI-<Family>-v0        Family in GoTo, PickUp, PickUpThenGoTo, PutNext
+    cofine/MiniCity-v0, cofine/MiniCity-<Family>-v0
+
+``gymnasium.make(env_id).reset(seed=s)`` reproduces a scenario exactly.
+"""
+
+from __future__ import annotations
+
+import gymnasium
+
+from cofine.envs.levels import FAMILIES
+from cofine.envs.objects import DISTRIBUTIONS
+
+_PREFIX = {"babyai": "BabyAI", "minicity": "MiniCity"}
+_ENTRY = {"babyai": "cofine.envs.levels:BabyAILevel", "minicity": "cofine.envs.levels:MiniCityLevel"}
+
+
+def env_id(distribution: str, family: str | None = None) -> str:
+    """The registered gymnasium id of a distribution, optionally restricted to one family."""
+    name = _PREFIX[distribution] + (f"-{family}" if family else "")
+    return f"cofine/{name}-v0"
+
+
+def register_all() -> None:
+    """Register every (distribution, family) id that gymnasium does not hold yet (idempotent)."""
+    for dist in DISTRIBUTIONS:
+        for family in (None, *FAMILIES):
+            eid = env_id(dist, family)
+            if eid not in gymnasium.registry:
+                gymnasium.register(id=eid, entry_point=_ENTRY[dist], kwargs={"family": family})
+
+
+register_all()
