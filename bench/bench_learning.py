@@ -7,7 +7,7 @@ is never trained on, so its top-1 per step is a held-out accuracy; the prior (th
 common expert action on M_cal) is printed next to it, because a model of the action prior reaches it.
 
     python bench/bench_learning.py                                   # the recipes in RECIPES, 270M model
-    python bench/bench_learning.py --recipes top4-focus all-layers --epochs 6 --steps-per-epoch 50
+    python bench/bench_learning.py --recipes cpu-recipe --n-train 400 --n-cal 30 --epochs 12 --steps-per-epoch 100 --threads 1
     python bench/bench_learning.py --recipe mine="lora.top_layers=2 optim.lr=3e-3" --model tiny
 
 Prints one table row per (recipe, epoch) and writes ``OUT/learning_curves.png`` and ``OUT/curves.json``.
@@ -23,19 +23,14 @@ import sys
 import time
 from pathlib import Path
 
-# name -> (prompt style, overrides); "all-layers" is the recipe the CPU presets used before issue 10
+# name -> (prompt style, overrides); "all-layers" is the recipe the CPU presets used before issue 10,
+# "cpu-recipe" the one `quick` and `cpu` use now (docs/training.md "CPU recipe"), "top2" the same on 2 layers
+_RECIPE = ["lora.targets=[q_proj,k_proj,v_proj,o_proj,gate_proj,up_proj,down_proj]", "optim.lr=3e-4",
+           "optim.batch_size=8", "optim.schedule=cosine", "optim.warmup_steps=20"]
 RECIPES: dict[str, tuple[str, list[str]]] = {
     "all-layers": ("compact", ["optim.lr=2e-4", "optim.batch_size=4"]),
-    "top4-compact": (
-        "compact",
-        ["lora.top_layers=4", "lora.targets=[q_proj,k_proj,v_proj,o_proj,gate_proj,up_proj,down_proj]",
-         "optim.lr=1e-3", "optim.batch_size=8", "optim.schedule=cosine", "optim.warmup_steps=20"],
-    ),
-    "top4-focus": (
-        "focus",
-        ["lora.top_layers=4", "lora.targets=[q_proj,k_proj,v_proj,o_proj,gate_proj,up_proj,down_proj]",
-         "optim.lr=1e-3", "optim.batch_size=8", "optim.schedule=cosine", "optim.warmup_steps=20"],
-    ),
+    "cpu-recipe": ("focus", ["lora.top_layers=4", *_RECIPE]),
+    "top2": ("focus", ["lora.top_layers=2", *_RECIPE]),
 }
 
 
