@@ -95,3 +95,26 @@ def test_family_plot_error_bars_follow_the_spread():
     assert error_bar(stats([0.40, 0.50, 0.42], "minmax")) == pytest.approx((0.04, 0.06))
     sd = stats([0.40, 0.50, 0.42], "std").std
     assert error_bar(stats([0.40, 0.50, 0.42], "std")) == pytest.approx((sd, sd))
+
+
+def test_the_papers_table1_is_rendered_from_its_numbers_as_the_paper_prints_it():
+    from cofine.experiments.paper_reference import paper_table1
+
+    assert paper_table1().splitlines() == [
+        "| Method | Set Size ↓ | Help Rate ↓ | Coverage | Verification Rate ↑ |",
+        "|:--|--:|--:|--:|--:|",
+        "| Pre-trained | 6.000 | 100% | 100% | 0% |",
+        "| UA | 1.138 | 12.7% | 98.7% | 41.2% |",
+        "| Ours (λ=0.1) | **1.109** (-2.54%) | **9.7%** (-23.67%) | 98.7% (+0%) | **49.8%** (+21.05%) |",
+    ]
+
+
+def test_group_and_model_names_round_trip():
+    from cofine.experiments.sweep import Model
+
+    assert [Model("ua", 0.0, 1).name, Model("ui", None, 0).name, Model("cofine", 0.1, 2).name] == [
+        "ua-l0-s1", "ui-s0", "cofine-l0.1-s2"]
+    assert Model("cofine", 0.1, 2).group == Group("cofine", 0.1) and Model("ui", 1.0, 0).group == Group("ui")
+    for g in (Group("pretrained"), Group("ua"), Group("ui"), Group("cofine", 0.3)):
+        assert Group.parse(g.key) == g
+    assert Group("cofine", 0.3).label == "CoFine λ=0.3" and Group("ua").label == "UA"
