@@ -46,7 +46,6 @@ from cofine.io import (
     versions,
 )
 from cofine.locks import LOCK_NAME, lock_run_dir
-from cofine.scoring.models import resolve_model
 
 STATE = "experiment.json"
 
@@ -122,6 +121,10 @@ def run_experiment(cfg: ExperimentConfig, out: str | Path, stages: Stages | None
 
     ``stages`` executes the sub-runs (default: the real layers, ``RealStages``). Returns the results dict.
     """
+    from cofine.scoring.models import (
+        resolve_model,  # torch: not when only tables are imported (cofine evaluate)
+    )
+
     out = Path(out)
     t0 = time.monotonic()
     model, note = resolve_model(cfg.model, cfg.fallback_model)
