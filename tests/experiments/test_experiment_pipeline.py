@@ -35,8 +35,8 @@ class FakeStages:
     def worker_init(self) -> None:
         pass
 
-    def train_steps(self, spec: dict, out: Path) -> tuple[int, int]:
-        return 4, 2
+    def train_examples(self, spec: dict, out: Path) -> tuple[int, int]:
+        return 16, 2
 
     def machine(self) -> str:
         return "fake machine"

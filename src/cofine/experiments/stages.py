@@ -126,8 +126,8 @@ class RealStages:
                 f"experiment key train.*: {e} (set it as train.<key> in the YAML or overrides)"
             ) from None
 
-    def train_steps(self, spec: dict, out: Path) -> tuple[int, int]:
-        """(optimizer steps, δ recalibrations) of a training sub-run, for the ETA."""
+    def train_examples(self, spec: dict, out: Path) -> tuple[int, int]:
+        """(training examples, δ recalibrations) of a training sub-run, from its resolved TrainConfig."""
         t = self.train_config(spec, out)
         per_epoch = t.optim.steps_per_epoch
         if per_epoch is None:  # one pass over the phase's pool: ~ one family's pairs + retained ones
@@ -136,7 +136,7 @@ class RealStages:
             if c.enabled:
                 pairs = pairs / len(c.families) + sum(c.retain) / len(c.retain)
             per_epoch = math.ceil(pairs / t.optim.batch_size)
-        return t.optim.epochs * per_epoch, math.ceil(t.optim.epochs / t.conformal.K)
+        return t.optim.epochs * per_epoch * t.optim.batch_size, math.ceil(t.optim.epochs / t.conformal.K)
 
     def check(self, subruns: list[SubRun], out: Path) -> None:
         """Validate every training config and the model before anything runs (unknown train.* keys, a

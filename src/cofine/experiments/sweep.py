@@ -121,8 +121,8 @@ class Stages(Protocol):
     def worker_init(self) -> None:
         """Runs first in every worker process (e.g. torch threads)."""
 
-    def train_steps(self, spec: dict, out: Path) -> tuple[int, int]:
-        """(optimizer steps, δ recalibrations) of a training spec, for ``--plan``'s a-priori figure."""
+    def train_examples(self, spec: dict, out: Path) -> tuple[int, int]:
+        """(training examples, δ recalibrations) of a training spec, for ``--plan``'s a-priori figure."""
 
     def machine(self) -> str:
         """This machine in words, for the report."""
@@ -206,7 +206,7 @@ A_PRIORI_COSTS = {
 
 
 def a_priori_seconds(sr: SubRun, cfg: ExperimentConfig, costs: dict[str, float],
-                     train_steps: Callable[[dict], tuple[int, int]]) -> float:
+                     train_examples: Callable[[dict], tuple[int, int]]) -> float:
     """A rough cost of one sub-run from :data:`A_PRIORI_COSTS` (``--plan`` only; the ETA is measured)."""
     top = train_value(cfg, "lora.top_layers") is not None
     prompt = costs["prompt_top" if top else "prompt"]
@@ -217,10 +217,9 @@ def a_priori_seconds(sr: SubRun, cfg: ExperimentConfig, costs: dict[str, float],
     if sr.kind == "score":
         n = sum(_data_spec(cfg, s)["n"] for s in sr.spec["splits"]) * STEPS_PER_SCENARIO
         return n * (costs["prompt"] if sr.model == PRETRAINED else prompt)
-    steps, recal = train_steps(sr.spec)
-    batch = train_value(cfg, "optim.batch_size") or 4
+    examples, recal = train_examples(sr.spec)
     n_cal = cfg.data.n_cal_train or cfg.data.n_cal
-    return steps * batch * costs["example_top" if top else "example"] + (recal + 1) * STEPS_PER_SCENARIO * n_cal * prompt
+    return examples * costs["example_top" if top else "example"] + (recal + 1) * STEPS_PER_SCENARIO * n_cal * prompt
 
 
 # ----------------------------------------------------------------- done-markers
@@ -515,7 +514,7 @@ def a_priori_costs(cfg: ExperimentConfig) -> dict[str, float]:
 def plan_lines(subruns: list[SubRun], cfg: ExperimentConfig, stages: Stages, out: Path) -> list[str]:
     """``--plan``: every sub-run with its a-priori minutes and a rough total for ``runtime.parallel``."""
     costs = a_priori_costs(cfg)
-    secs = [a_priori_seconds(sr, cfg, costs, lambda spec: stages.train_steps(spec, out)) for sr in subruns]
+    secs = [a_priori_seconds(sr, cfg, costs, lambda spec: stages.train_examples(spec, out)) for sr in subruns]
     lines = [f"{i:>3}. {sr.key:<28} ~{s / 60:6.1f} min" for i, (sr, s) in enumerate(zip(subruns, secs, strict=True), 1)]
     p = cfg.runtime.parallel
     at_once = f", {p} sub-runs at a time" if p > 1 else ""
