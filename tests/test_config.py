@@ -6,7 +6,16 @@ from dataclasses import dataclass, field
 
 import pytest
 
-from cofine.config import apply_overrides, diff_keys, load_config, merge_dicts, to_dict
+from cofine.config import (
+    apply_overrides,
+    as_overrides,
+    diff_keys,
+    flatten_dict,
+    get_dotted,
+    load_config,
+    merge_dicts,
+    to_dict,
+)
 from cofine.errors import CofineError
 
 
@@ -104,3 +113,21 @@ def test_load_config_normalise_runs_after_yaml_and_after_overrides(tmp_path):
     assert cfg.name == "z" and cfg.optim.lr == pytest.approx(1e-3) and len(seen) == 2
     with pytest.raises(CofineError, match="see configs/train/"):
         load_config(Cfg, tmp_path / "none.yaml", where="configs/train/")
+
+
+def test_flatten_as_overrides_and_apply_round_trip():
+    nested = {"optim": {"lr": 3e-4, "schedule": "cosine"}, "lora.targets": ["q_proj", "v_proj"], "init": None,
+              "empty": {}, "flag": True, "name": "a b: c"}
+    flat = flatten_dict(nested)
+    assert flat == {"optim.lr": 3e-4, "optim.schedule": "cosine", "lora.targets": ["q_proj", "v_proj"],
+                    "init": None, "empty": {}, "flag": True, "name": "a b: c"}
+    back = apply_overrides({}, as_overrides(flat))
+    assert flatten_dict(back) == flat
+
+
+def test_get_dotted_reads_nested_and_dotted_keys():
+    d = {"lora": {"top_layers": 4}, "optim.lr": 1e-3, "x": 5}
+    assert get_dotted(d, "lora.top_layers") == 4
+    assert get_dotted(d, "optim.lr") == 1e-3
+    assert get_dotted(d, "lora.r") is None
+    assert get_dotted(d, "x.y", "<unset>") == "<unset>"  # a value, not a section

@@ -119,6 +119,31 @@ def apply_overrides(data: dict, overrides: list[str]) -> dict:
     return data
 
 
+def flatten_dict(d: dict, prefix: str = "") -> dict[str, Any]:
+    """{"a": {"b": 1}} -> {"a.b": 1}; keys given dotted stay as they are (an empty mapping is a value)."""
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        out.update(flatten_dict(v, f"{prefix}{k}.") if isinstance(v, dict) and v else {f"{prefix}{k}": v})
+    return out
+
+
+def as_overrides(flat: dict[str, Any]) -> list[str]:
+    """Dotted ``key=value`` strings that :func:`apply_overrides` parses back to ``flat``'s values."""
+    def dump(v: Any) -> str:
+        return yaml.safe_dump(v, default_flow_style=True, width=10**9).removesuffix("\n...\n").strip()
+
+    return [f"{k}={dump(v)}" for k, v in flat.items()]
+
+
+def get_dotted(d: dict, key: str, default: Any = None) -> Any:
+    """The value at dotted ``key`` in a nested dict (a level may hold the rest of the key dotted), else
+    ``default``."""
+    if key in d:
+        return d[key]
+    head, _, rest = key.partition(".")
+    return get_dotted(d[head], rest, default) if rest and isinstance(d.get(head), dict) else default
+
+
 def _defaults(cls: type) -> dict:
     return to_dict(cls())
 

@@ -44,7 +44,7 @@ def test_calibrate_too_few_scenarios_warns(tmp_path, capsys, make_scores):
         assert main(["calibrate", str(scores), "--alpha", "0.05", "--out", str(out)]) == 0
     rec = json.loads(out.read_text())
     assert rec["full_sets"] is True and rec["delta"] == 0.0 and rec["k"] == 11
-    assert "too small" in rec["empty_warning"] or "too few" in rec["empty_warning"]
+    assert rec["empty_warning"].startswith("calibration set of D=")
     assert (
         "cofine: warning: calibration set of D=10 scenarios is too small for 1-alpha=0.95 (k=11 > D): delta = 0, "
         "every prediction set is the full action set; use at least 19 calibration scenarios"
@@ -52,7 +52,7 @@ def test_calibrate_too_few_scenarios_warns(tmp_path, capsys, make_scores):
 
 
 def test_calibration_record_without_scores_file_carries_training_fields(tmp_path):
-    from cofine.conformal import calibration_record
+    from cofine.conformal import calibration_record, full_sets_message
 
     data = tmp_path / "cal.jsonl"
     data.write_text("{}\n")
@@ -61,7 +61,7 @@ def test_calibration_record_without_scores_file_carries_training_fields(tmp_path
     rec = calibration_record(cal, {**ident, "dataset_sha256": "ab"}, None, cal_metrics={"coverage": 1.0})
     assert {k: rec[k] for k in ident} == ident and rec["dataset_sha256"] == "ab"
     assert rec["scores"] is None and rec["scores_sha256"] is None and rec["cal_metrics"] == {"coverage": 1.0}
-    assert rec["full_sets"] is True and "too few" in rec["empty_warning"] and "numpy" in rec["versions"]
+    assert rec["full_sets"] is True and rec["empty_warning"] == full_sets_message(cal) and "numpy" in rec["versions"]
     assert "cal_metrics" not in calibration_record(cal, ident, None)
 
 

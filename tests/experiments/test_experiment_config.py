@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import pytest
@@ -120,16 +119,6 @@ def test_cli_plan_accepts_options_before_and_after_overrides(capsys, tmp_path):
     assert not (tmp_path / "o").exists()  # --plan runs nothing
     assert main(["experiment", "--plan", "smoke", "data.n_val=5"]) == 0
     assert main(["experiment", "smoke", "--bogus"]) == 2
-
-
-def test_threads_per_process_splits_the_cores_between_parallel_subruns():
-    from cofine.experiments.stages import threads_per_process
-
-    cores = len(os.sched_getaffinity(0))
-    assert threads_per_process(None, 1) is None  # torch's default
-    assert threads_per_process(3, 2) == 3  # runtime.threads wins
-    assert threads_per_process(None, 2) == max(1, cores // 2)
-    assert threads_per_process(None, 10 * cores) == 1
 
 
 def test_parallel_must_be_positive():

@@ -151,6 +151,10 @@ def test_sweep_with_fake_stages_writes_tables_report_and_reuses_subruns(tmp_path
         assert (out / f).stat().st_size > 1000
     saved = json.loads((out / "results.json").read_text())
     assert saved["tables"]["table1"]["rows"][1]["label"] == "UA"
+    # the report written from the typed analysis is the one results.json gives back (to_json/from_json)
+    from cofine.experiments.report import render_report
+
+    assert render_report(saved, {f: out / f for f in saved["figures"]}) == report
     # second run: everything reused, nothing executed again
     fake2 = FakeStages()
     res2 = run_experiment(cfg, out, stages=fake2)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from cofine.conformal.calibration import Calibration, check_alpha
+from cofine.conformal.calibration import Calibration, check_alpha, full_sets_message
 from cofine.errors import CofineError
 from cofine.io import atomic_write_json, read_json_object, sha256_file, versions
 
@@ -31,7 +31,7 @@ def calibration_record(
         "schema": 1,
         **cal.to_dict(),
         "coverage_target": 1.0 - cal.alpha,
-        "empty_warning": _empty_warning(cal),
+        "empty_warning": full_sets_message(cal),
         "model": scores_header.get("model"),
         "adapter": scores_header.get("adapter"),
         "prompt_style": scores_header.get("prompt_style"),
@@ -44,16 +44,6 @@ def calibration_record(
         record["cal_metrics"] = cal_metrics
     record["versions"] = versions()
     return record
-
-
-def _empty_warning(cal: Calibration) -> str | None:
-    """The record's "empty_warning": why every set is the full action set (k > D), else None."""
-    if not cal.full_sets:
-        return None
-    return (
-        f"k={cal.k} > D={cal.n}: too few calibration scenarios for 1-alpha={1 - cal.alpha:g}; "
-        "delta = 0 and every prediction set is the full action set"
-    )
 
 
 def write_calibration(path: str | Path, record: dict, overwrite: bool = False) -> None:

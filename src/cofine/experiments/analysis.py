@@ -174,7 +174,7 @@ class Table:
 def aggregate(models: dict[str, dict], groups: dict[Group, list[str]], spread: str) -> dict[Group, GroupResult]:
     """Per group: {level: {split: {metric: Stats, "per_family": {family: {metric: Stats}}}}}, curves, hist."""
     out: dict[Group, GroupResult] = {}
-    for g, names in groups.items():
+    for g, names in sorted(groups.items(), key=lambda item: item[0].rank):  # table order, also from a file
         ms = [models[n] for n in names if n in models]
         if ms:
             out[g] = _aggregate_group(g, names, ms, spread)
@@ -291,8 +291,7 @@ class Analysis:
     def to_json(self) -> dict[str, Any]:
         """The ``models``, ``groups`` and ``tables`` entries of results.json."""
         def row(r: Row) -> dict:
-            return {"label": r.label, "group": r.group.key, "n_seeds": r.n_seeds, "full_sets": r.full_sets,
-                    "stats": {k: asdict(v) for k, v in r.stats.items()}, "rel": r.rel}
+            return {**asdict(r), "group": r.group.key}
 
         def table(t: Table) -> dict:
             if t.blocks:
@@ -301,10 +300,8 @@ class Analysis:
             d = {"coverage_target": t.coverage_target, "split": t.split, "rows": [row(r) for r in t.rows]}
             return {**d, "differences": t.differences} if t.differences else d
 
-        return {"models": self.models, "groups": {g.key: _plain({"models": a.models, "levels": a.levels,
-                                                                  "curve": a.curve, "set_size_hist": a.set_size_hist})
-                                                  for g, a in self.groups.items()},
-                "tables": {k: table(t) for k, t in self.tables.items()}}
+        groups = {g.key: {k: v for k, v in asdict(a).items() if k != "group"} for g, a in self.groups.items()}
+        return {"models": self.models, "groups": groups, "tables": {k: table(t) for k, t in self.tables.items()}}
 
     @classmethod
     def from_json(cls, results: dict) -> Analysis:
@@ -325,14 +322,8 @@ class Analysis:
 
         groups = {Group.parse(k): GroupResult(Group.parse(k), a["models"], st(a["levels"]), a["curve"],
                                               a["set_size_hist"]) for k, a in results["groups"].items()}
+        groups = dict(sorted(groups.items(), key=lambda item: item[0].rank))  # results.json sorts its keys
         return cls(results["models"], groups, {k: table(t) for k, t in results["tables"].items()})
-
-
-def _plain(x: Any) -> Any:
-    """Stats (nested in dicts) as plain dicts for JSON."""
-    if isinstance(x, Stats):
-        return asdict(x)
-    return {k: _plain(v) for k, v in x.items()} if isinstance(x, dict) else x
 
 
 def analyse(cfg, out: Path, models: list[Model]) -> Analysis:

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from cofine.config import load_config, to_dict
+from cofine.config import get_dotted, load_config, to_dict
 from cofine.errors import CofineError
 
 PRESET_DIR_ENV = "COFINE_PRESETS"  # override the preset folder (tests, installed copies)
@@ -102,14 +102,7 @@ class ExperimentConfig:
 
 def train_value(cfg: ExperimentConfig, key: str) -> Any:
     """The value of a dotted ``TrainConfig`` key in ``cfg.train`` (nested or given dotted), None if unset."""
-
-    def get(d: dict, k: str) -> Any:
-        if k in d:
-            return d[k]
-        head, _, rest = k.partition(".")
-        return get(d[head], rest) if rest and isinstance(d.get(head), dict) else None
-
-    return get(cfg.train, key)
+    return get_dotted(cfg.train, key)
 
 
 def preset_dir() -> Path:

@@ -21,7 +21,7 @@ from typing import Any
 
 import yaml
 
-from cofine.config import diff_keys, to_dict
+from cofine.config import diff_keys, get_dotted, to_dict
 from cofine.errors import CofineError
 from cofine.experiments import analysis
 from cofine.experiments.config import (
@@ -48,6 +48,7 @@ from cofine.io import (
 from cofine.locks import LOCK_NAME, lock_run_dir
 
 STATE = "experiment.json"
+UNSET = "<unset>"
 
 
 def _short(v: Any) -> str:
@@ -68,7 +69,7 @@ def prepare_out(cfg: ExperimentConfig, out: Path, model: str | None) -> None:
         old, new = strip_non_defining(saved.get("config", {})), want["config"]
         diff = diff_keys(old, new)
         if diff:
-            what = "; ".join(f"{k}: {_short(_get(old, k))} -> {_short(_get(new, k))}" for k in diff[:6])
+            what = "; ".join(f"{k}: {_short(get_dotted(old, k, UNSET))} -> {_short(get_dotted(new, k, UNSET))}" for k in diff[:6])
             raise CofineError(
                 f"output folder {out} holds a run of a different config ({what}); pass a new --out for this "
                 f"config (or delete {out} if its sub-runs are not needed), or run the same config again to "
@@ -87,14 +88,6 @@ def prepare_out(cfg: ExperimentConfig, out: Path, model: str | None) -> None:
     atomic_write_json(out / "versions.json", versions())
     if not state_path.is_file():
         atomic_write_json(state_path, want)
-
-
-def _get(d: dict, dotted: str) -> Any:
-    for p in dotted.split("."):
-        if not isinstance(d, dict) or p not in d:
-            return "<unset>"
-        d = d[p]
-    return d
 
 
 def make_figures(cfg: ExperimentConfig, out: Path, results: analysis.Analysis, logs: dict) -> dict[str, Path]:
@@ -157,7 +150,7 @@ def run_experiment(cfg: ExperimentConfig, out: str | Path, stages: Stages | None
             "figures": sorted(figures),
         }
         atomic_write_json(out / "results.json", results)
-        write_report(out / "REPORT.md", results, figures)
+        write_report(out / "REPORT.md", results, figures, res)
     except (OSError, CofineError) as e:  # atomic_open wraps a failed temp file in CofineError
         if is_disk_full(e) and not isinstance(e, DiskFullError):
             raise DiskFullError(

@@ -19,13 +19,8 @@ from cofine.io import atomic_open  # noqa: E402
 
 LOG_KEYS = ("loss", "ce", "cp", "ui", "delta", "train_acc", "cal_top1", "cal_set_size")
 LOG_KEY_LABELS = {
-    "loss": "total loss",
-    "ce": "L_CE",
-    "cp": "L_CP",
-    "ui": "L_UI (ConfTr)",
-    "delta": "δ (Alg. 1 on M_cal)",
-    "train_acc": "train top-1 accuracy",
-    "cal_top1": "M_cal top-1 accuracy (at recalibration)",
+    "loss": "total loss", "ce": "L_CE", "cp": "L_CP", "ui": "L_UI (ConfTr)", "delta": "δ (Alg. 1 on M_cal)",
+    "train_acc": "train top-1 accuracy", "cal_top1": "M_cal top-1 accuracy (at recalibration)",
     "cal_set_size": "M_cal mean set size (at recalibration)",
 }
 
@@ -64,19 +59,13 @@ def plot_alpha_curves(agg: dict[Group, GroupResult], path: Path, main_level: flo
     groups = list(agg)
     col = _colors(groups)
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
-    panels = [
-        ("help_rate", "Help rate ↓", 100.0),
-        ("set_size", "Set size ↓", 1.0),
-        ("coverage", "Coverage", 100.0),
-    ]
+    panels = [("help_rate", "Help rate ↓", 100.0), ("set_size", "Set size ↓", 1.0), ("coverage", "Coverage", 100.0)]
     for ax, (m, title, scale) in zip(axes, panels, strict=True):
         for g in groups:
             c = agg[g].curve
             x = 100.0 * np.asarray(c["coverage_target"])
             ax.plot(x, scale * np.asarray(c["mean"][m]), label=g.label, color=col[g], lw=2)
-            ax.fill_between(
-                x, scale * np.asarray(c["min"][m]), scale * np.asarray(c["max"][m]), color=col[g], alpha=0.15
-            )
+            ax.fill_between(x, scale * np.asarray(c["min"][m]), scale * np.asarray(c["max"][m]), color=col[g], alpha=0.15)
         if m == "coverage":
             ax.plot(x, x, "k--", lw=1, label="target 1−α")
         if scale == 100.0:
@@ -121,14 +110,8 @@ def plot_training_curves(logs: dict[str, list[dict]], groups: dict[str, Group], 
                 continue
             g = groups[name]
             x, y = zip(*pts, strict=True)
-            ax.plot(
-                x,
-                y,
-                marker="." if len(pts) < 30 else None,
-                color=col[g],
-                alpha=0.8,
-                label=g.label if g not in seen else None,
-            )
+            ax.plot(x, y, marker="." if len(pts) < 30 else None, color=col[g], alpha=0.8,
+                    label=g.label if g not in seen else None)
             seen.add(g)
         ax.set_title(LOG_KEY_LABELS.get(k, k) + " per epoch")
         ax.set_xlabel("epoch")
@@ -151,57 +134,41 @@ def error_bar(st: Stats) -> tuple[float, float]:
     return st.std, st.std
 
 
+def _bars(ax, groups: list[Group], col: dict, ys: list[list[float]], errs: list | None = None) -> None:
+    """One bar per group at each x (side by side); ``errs[i]`` is (2, X) below/above for group i."""
+    w = 0.8 / max(1, len(groups))
+    for i, g in enumerate(groups):
+        x = np.arange(len(ys[i])) + (i - (len(groups) - 1) / 2) * w
+        ax.bar(x, ys[i], w, yerr=None if errs is None else errs[i], capsize=2, color=col[g], label=g.label)
+    ax.legend(fontsize=8)
+    ax.grid(axis="y", alpha=0.3)
+
+
 def plot_family_help(agg: dict[Group, GroupResult], level: str, split: str, path: Path) -> Path | None:
     """Help rate per mission family (grouped bars, one bar per method; error bar = spread over seeds)."""
     groups = [g for g in agg if agg[g].cell(level, split)]
     fams = sorted({f for g in groups for f in agg[g].cell(level, split)["per_family"]})
     if not fams:
         return None
-    col = _colors(list(agg))
-    w = 0.8 / len(groups)
     fig, ax = plt.subplots(figsize=(max(6, 1.8 * len(fams) * max(1, len(groups) / 3)), 4))
-    for i, g in enumerate(groups):
-        pf = agg[g].cell(level, split)["per_family"]
-        y = [100 * pf[f]["help_rate"].mean if f in pf else np.nan for f in fams]
-        e = np.array([error_bar(pf[f]["help_rate"]) if f in pf else (0.0, 0.0) for f in fams]).T * 100  # (2, F)
-        ax.bar(
-            np.arange(len(fams)) + (i - (len(groups) - 1) / 2) * w,
-            y,
-            w,
-            yerr=e,
-            capsize=2,
-            color=col[g],
-            label=g.label,
-        )
+    pfs = [agg[g].cell(level, split)["per_family"] for g in groups]
+    ys = [[100 * pf[f]["help_rate"].mean if f in pf else np.nan for f in fams] for pf in pfs]
+    errs = [np.array([error_bar(pf[f]["help_rate"]) if f in pf else (0.0, 0.0) for f in fams]).T * 100 for pf in pfs]
+    _bars(ax, groups, _colors(list(agg)), ys, errs)  # errs: (2, F) per group
     ax.set_xticks(np.arange(len(fams)), fams)
     ax.set_ylabel("help rate (%)")
     ax.set_title(f"Help rate per mission family at 1−α = {level} ({'D' if split == 'val' else 'D′'})")
-    ax.legend(fontsize=8)
-    ax.grid(axis="y", alpha=0.3)
     return _save(fig, path)
 
 
 def plot_set_size_hist(agg: dict[Group, GroupResult], split: str, level: str, path: Path) -> Path:
     """Fraction of steps with |C(t)| = 0..6 per method, pooled over seeds."""
     groups = [g for g in agg if split in agg[g].set_size_hist]
-    col = _colors(list(agg))
-    w = 0.8 / max(1, len(groups))
     fig, ax = plt.subplots(figsize=(8, 4))
-    for i, g in enumerate(groups):
-        h = np.asarray(agg[g].set_size_hist[split], dtype=float)
-        ax.bar(
-            np.arange(len(h)) + (i - (len(groups) - 1) / 2) * w,
-            100 * h / max(1.0, h.sum()),
-            w,
-            color=col[g],
-            label=g.label,
-        )
+    hists = [np.asarray(agg[g].set_size_hist[split], dtype=float) for g in groups]
+    _bars(ax, groups, _colors(list(agg)), [100 * h / max(1.0, h.sum()) for h in hists])
     ax.set_xticks(np.arange(7))
     ax.set_xlabel("|C(t)| (0 = empty set: the robot halts; 1 = acts alone; >1 = asks for help)")
     ax.set_ylabel("steps (%)")
-    ax.set_title(
-        f"Prediction-set sizes at 1−α = {level} ({'validation, D' if split == 'val' else 'OOD, D′'})"
-    )
-    ax.legend(fontsize=8)
-    ax.grid(axis="y", alpha=0.3)
+    ax.set_title(f"Prediction-set sizes at 1−α = {level} ({'validation, D' if split == 'val' else 'OOD, D′'})")
     return _save(fig, path)

@@ -56,10 +56,10 @@ def _extra_table(agg: dict[Group, GroupResult], lk: str, split: str) -> str:
     return markdown(["Method", "δ", *(c[1] for c in EXTRA_COLUMNS)], body)
 
 
-def render_report(results: dict, figures: dict[str, Path]) -> str:
+def render_report(results: dict, figures: dict[str, Path], analysis: Analysis | None = None) -> str:
     """The whole REPORT.md text from ``results`` (results.json, see ``pipeline.run_experiment``) and the
-    written figures."""
-    cfg, info, a = results["config"], results["run"], Analysis.from_json(results)
+    written figures; ``analysis`` is the typed form of ``results`` where the caller has it."""
+    cfg, info, a = results["config"], results["run"], analysis or Analysis.from_json(results)
     cov = cfg["eval"]["coverage"]
     lk = level_key(cov)
     d = cfg["data"]
@@ -93,7 +93,7 @@ def render_report(results: dict, figures: dict[str, Path]) -> str:
     lines.append(render_table("table3", t["table3"], cov, d["n_val"]))
     if "table4" in t:
         lines.append(render_table("table4", t["table4"], cov, d["n_ood"]))
-    lines += ["## Against the paper", "", render_comparison(results), "## Figures", ""]
+    lines += ["## Against the paper", "", render_comparison(results, a), "## Figures", ""]
     agg = a.groups
     for fname, caption in FIGURES:
         if fname in figures:
@@ -125,18 +125,18 @@ def render_report(results: dict, figures: dict[str, Path]) -> str:
         "",
         "## Appendix C: sub-runs",
         "",
-        markdown(
-            ["Sub-run", "Time (s)", "This invocation"],
-            [
-                [k, f"{v['elapsed_s']:.1f}", "ran" if v["ran"] else "reused"]
-                for k, v in info["subruns"].items()
-            ],
-        ),
+        markdown(["Sub-run", "Time (s)", "This invocation"],
+                 [[k, f"{v['elapsed_s']:.1f}", "ran" if v["ran"] else "reused"] for k, v in _by_stage(info["subruns"])]),
         "",
         "Resolved config: `config.yaml`; library versions: `versions.json`.",
         "",
     ]
     return "\n".join(lines)
+
+
+def _by_stage(subruns: dict[str, dict]) -> list[tuple[str, dict]]:
+    """Sub-runs data/*, train/*, score/*, by name within each (results.json stores them sorted by key)."""
+    return sorted(subruns.items(), key=lambda kv: (("data", "train", "score").index(kv[0].split("/")[0]), kv[0]))
 
 
 def wall_clock(info: dict) -> tuple[float, int, str]:
@@ -148,8 +148,8 @@ def wall_clock(info: dict) -> tuple[float, int, str]:
     return float(sum(v["elapsed_s"] for v in ran)), len(ran), str(ran[-1]["date"])
 
 
-def write_report(path: Path, results: dict, figures: dict[str, Path]) -> Path:
-    atomic_write_text(path, render_report(results, figures))
+def write_report(path: Path, results: dict, figures: dict[str, Path], analysis: Analysis | None = None) -> Path:
+    atomic_write_text(path, render_report(results, figures, analysis))
     return path
 
 

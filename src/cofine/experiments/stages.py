@@ -12,13 +12,12 @@ import math
 from pathlib import Path
 from typing import Any
 
-import yaml
-
+from cofine.config import as_overrides, flatten_dict
 from cofine.errors import CofineError
 from cofine.experiments.config import ExperimentConfig, train_value
 from cofine.experiments.sweep import STEPS_PER_SCENARIO, SubRun
 from cofine.io import read_json_object, read_jsonl, write_jsonl
-from cofine.scoring.device import available_cores, machine_description, set_threads
+from cofine.scoring.device import machine_description, set_threads, threads_per_process
 
 # train.* keys the experiment sets itself for every sub-run (use the experiment's own keys instead)
 RESERVED_TRAIN_KEYS = {
@@ -41,25 +40,9 @@ RESERVED_TRAIN_KEYS = {
 PREFIX_DIR = "prefix-cache"  # frozen-prefix activations shared by every sub-run (lora.top_layers)
 
 
-def _yaml_value(v: Any) -> str:
-    return yaml.safe_dump(v, default_flow_style=True, width=10**9).removesuffix("\n...\n").strip()
-
-
-def flatten(d: dict, prefix: str = "") -> dict[str, Any]:
-    """{"a": {"b": 1}} -> {"a.b": 1}; keys given dotted at the top stay as they are."""
-    out: dict[str, Any] = {}
-    for k, v in d.items():
-        key = f"{prefix}{k}"
-        if isinstance(v, dict) and v:
-            out.update(flatten(v, key + "."))
-        else:
-            out[key] = v
-    return out
-
-
 def train_overrides(spec: dict, data_dir: Path, runtime: dict) -> list[str]:
     """Dotted overrides of ``TrainConfig`` for one training sub-run (experiment's ``train`` + its own keys)."""
-    user = {**flatten(spec["train"]), **flatten(spec.get("train_extra") or {})}
+    user = {**flatten_dict(spec["train"]), **flatten_dict(spec.get("train_extra") or {})}
     for key in user:
         if key in RESERVED_TRAIN_KEYS:
             raise CofineError(
@@ -83,14 +66,7 @@ def train_overrides(spec: dict, data_dir: Path, runtime: dict) -> list[str]:
         own["init_adapter"] = str(data_dir.parent / spec["init"])
     if spec["lambda"] is not None:
         own["method.lambda"] = spec["lambda"]
-    return [f"{k}={_yaml_value(v)}" for k, v in {**user, **own}.items()]
-
-
-def threads_per_process(threads: int | None, parallel: int) -> int | None:
-    """``runtime.threads`` if set; with P sub-runs at a time, the available cores / P; else None."""
-    if threads is not None or parallel <= 1:
-        return threads
-    return max(1, available_cores() // parallel)
+    return as_overrides({**user, **own})
 
 
 class RealStages:
@@ -177,7 +153,7 @@ class RealStages:
         )
         path = out / "data" / f"{sr.name}.jsonl"
         write_jsonl(path, records)
-        return {"path": str(path.relative_to(out)), "n": len(records), "stats": _plain(st)}
+        return {"path": str(path.relative_to(out)), "n": len(records), "stats": st}
 
     def train(self, sr: SubRun, out: Path) -> dict:
         from cofine.training import train
@@ -246,17 +222,3 @@ class RealStages:
             return min(layers) if layers else 0
         return split_of(loaded.model, train_value(self.cfg, "lora.top_layers"))
 
-
-def _plain(x: Any) -> Any:
-    """Make dataset stats JSON-friendly (dataclasses, Counters, tuples)."""
-    import dataclasses
-
-    if dataclasses.is_dataclass(x) and not isinstance(x, type):
-        return _plain(dataclasses.asdict(x))
-    if isinstance(x, dict):
-        return {str(k): _plain(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_plain(v) for v in x]
-    if isinstance(x, int | float | str | bool) or x is None:
-        return x
-    return str(x)

@@ -222,6 +222,29 @@ def a_priori_seconds(sr: SubRun, cfg: ExperimentConfig, costs: dict[str, float],
     return examples * costs["example_top" if top else "example"] + (recal + 1) * STEPS_PER_SCENARIO * n_cal * prompt
 
 
+def a_priori_costs(cfg: ExperimentConfig) -> dict[str, float]:
+    """The row of :data:`A_PRIORI_COSTS` for this config's model and machine."""
+    from cofine.scoring import is_tiny_model
+
+    if is_tiny_model(cfg.model):
+        return A_PRIORI_COSTS["tiny"]
+    import torch
+
+    return A_PRIORI_COSTS["cuda" if torch.cuda.is_available() else "cpu"]
+
+
+def plan_lines(subruns: list[SubRun], cfg: ExperimentConfig, stages: Stages, out: Path) -> list[str]:
+    """``--plan``: every sub-run with its a-priori minutes and a rough total for ``runtime.parallel``."""
+    costs = a_priori_costs(cfg)
+    secs = [a_priori_seconds(sr, cfg, costs, lambda spec: stages.train_examples(spec, out)) for sr in subruns]
+    lines = [f"{i:>3}. {sr.key:<28} ~{s / 60:6.1f} min" for i, (sr, s) in enumerate(zip(subruns, secs, strict=True), 1)]
+    p = cfg.runtime.parallel
+    at_once = f", {p} sub-runs at a time" if p > 1 else ""
+    lines.append(f"total ~{math.ceil(sum(secs) / p / 60)} min (a-priori estimate from A_PRIORI_COSTS{at_once}; "
+                 "the sweep's own ETA is measured)")
+    return lines
+
+
 # ----------------------------------------------------------------- done-markers
 
 def marker_path(out: Path, sr: SubRun) -> Path:
@@ -395,20 +418,32 @@ def _schedule(pool, pending: list, out: Path, stages: Stages, parallel: int, pro
     error: BaseException | None = None
     try:
         while pending or running:
-            while error is None and len(running) < parallel:
-                ready = next(((i, sr) for i, sr in pending if all(d in markers for d in sr.deps)), None)
-                if ready is None:
-                    break
+            ready = next(((i, sr) for i, sr in pending if all(d in markers for d in sr.deps)), None)
+            if error is None and ready is not None and len(running) < parallel:
                 pending.remove(ready)
                 prog.say(*ready, "started")
-                running[pool.submit(run_one, stages, ready[1], out)] = ready
-                error = _collect(running, prog, markers, error)  # inline: already done
-            if not running:
+                running[pool.submit(run_one, stages, ready[1], out)] = ready  # inline: already done
+            elif running:
+                wait(running, return_when=FIRST_COMPLETED)
+            else:
                 break
-            wait(running, return_when=FIRST_COMPLETED)
-            error = _collect(running, prog, markers, error)
+            for fut in [f for f in running if f.done()]:
+                exc = fut.exception()
+                if isinstance(exc, BrokenProcessPool):
+                    raise exc  # ``fut`` stays in ``running``: it is named below
+                i, sr = running.pop(fut)
+                if exc is None:
+                    _finished(fut.result(), i, sr, prog, markers)
+                else:
+                    prog.say(i, sr, f"failed: {exc}")
+                    error = error or exc
     except BrokenProcessPool:
-        lost = [sr.key for fut, (i, sr) in running.items() if not _harvest(fut, i, sr, prog, markers)]
+        lost = []
+        for fut, (i, sr) in running.items():  # record what had finished well before the pool broke
+            if fut.done() and not fut.cancelled() and fut.exception() is None:
+                _finished(fut.result(), i, sr, prog, markers)
+            else:
+                lost.append(sr.key)
         raise CofineError(
             f"a worker process died while running {', '.join(lost) or 'a sub-run'} (killed or out of memory?); "
             "run the same command again to resume (finished sub-runs are kept), with runtime.parallel=1 if "
@@ -419,33 +454,6 @@ def _schedule(pool, pending: list, out: Path, stages: Stages, parallel: int, pro
             f"sub-runs {', '.join(sr.key for _, sr in pending)} wait on each other (a cycle in the plan's deps)"
         )
     return error
-
-
-def _collect(running: dict, prog: Progress, markers: dict, error: BaseException | None) -> BaseException | None:
-    """Record and drop every finished future (a broken pool propagates); returns the first sub-run error
-    (``error`` if one came before)."""
-    from concurrent.futures.process import BrokenProcessPool
-
-    for fut in [f for f in running if f.done()]:
-        i, sr = running[fut]
-        exc = fut.exception()
-        if isinstance(exc, BrokenProcessPool):
-            raise exc  # ``fut`` stays in ``running``: it is named by the caller
-        del running[fut]
-        if exc is not None:
-            prog.say(i, sr, f"failed: {exc}")
-            error = error or exc
-        else:
-            _finished(fut.result(), i, sr, prog, markers)
-    return error
-
-
-def _harvest(fut: Future, i: int, sr: SubRun, prog: Progress, markers: dict) -> bool:
-    """After a broken pool: record ``fut`` if it had finished well; False if its sub-run was lost."""
-    if fut.done() and not fut.cancelled() and fut.exception() is None:
-        _finished(fut.result(), i, sr, prog, markers)
-        return True
-    return False
 
 
 def _finished(m: dict, i: int, sr: SubRun, prog: Progress, markers: dict) -> None:
@@ -498,26 +506,3 @@ def _sigterm_as_interrupt() -> Iterator[None]:
         yield
     finally:
         signal.signal(signal.SIGTERM, old)
-
-
-def a_priori_costs(cfg: ExperimentConfig) -> dict[str, float]:
-    """The row of :data:`A_PRIORI_COSTS` for this config's model and machine."""
-    from cofine.scoring import is_tiny_model
-
-    if is_tiny_model(cfg.model):
-        return A_PRIORI_COSTS["tiny"]
-    import torch
-
-    return A_PRIORI_COSTS["cuda" if torch.cuda.is_available() else "cpu"]
-
-
-def plan_lines(subruns: list[SubRun], cfg: ExperimentConfig, stages: Stages, out: Path) -> list[str]:
-    """``--plan``: every sub-run with its a-priori minutes and a rough total for ``runtime.parallel``."""
-    costs = a_priori_costs(cfg)
-    secs = [a_priori_seconds(sr, cfg, costs, lambda spec: stages.train_examples(spec, out)) for sr in subruns]
-    lines = [f"{i:>3}. {sr.key:<28} ~{s / 60:6.1f} min" for i, (sr, s) in enumerate(zip(subruns, secs, strict=True), 1)]
-    p = cfg.runtime.parallel
-    at_once = f", {p} sub-runs at a time" if p > 1 else ""
-    lines.append(f"total ~{math.ceil(sum(secs) / p / 60)} min (a-priori estimate from A_PRIORI_COSTS{at_once}; "
-                 "the sweep's own ETA is measured)")
-    return lines

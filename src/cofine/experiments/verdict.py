@@ -84,23 +84,21 @@ def _set_size_checks(t: dict[str, Table], main: Group, many: bool) -> tuple[list
             ("fine-tuning shrinks the prediction sets: " if max(ua, ours) < pre else "fine-tuning does not "
              "shrink the prediction sets of every method: ") + s
         )
-    if UA in t1 and main in t1:
-        a, d = _rel_checks([("", t1[main], PAPER_REL["table1"]["set_size"])], f"at 1−α = {cov:g} (Table 1)", many)
-        seeds = f" — per seed {_seed_range(t1[main])} against UA's {_seed_range(t1[UA])}" if many else ""
-        agree += [x + seeds for x in a]
-        differ += [x + seeds for x in d]
+    seeds = f" — per seed {_seed_range(t1[main])} against UA's {_seed_range(t1[UA])}" if many and UA in t1 and main in t1 else ""
+    checks = [([("", t1[main], PAPER_REL["table1"]["set_size"])] if UA in t1 and main in t1 else [],
+               f"at 1−α = {cov:g} (Table 1)", seeds)]
     blocks = [(lvl, {r.group: r for r in rows}.get(main)) for lvl, rows in t["table2"].blocks]
-    pairs = [(f"{lvl:g}", r, PAPER_REL["table2"].get(round(lvl, 4), {}).get("set_size")) for lvl, r in blocks if r]
-    a, d = _rel_checks(pairs, "at the test-time levels 1−α of Table 2", many)
-    agree, differ = agree + a, differ + d
-    t3 = [r for r in t["table3"].rows if r.group.method == "cofine"]
-    pairs = [(r.label, r, PAPER_REL["table3"].get(round(r.group.lam, 4), {}).get("set_size")) for r in t3]
-    a, d = _rel_checks(pairs, "for the λ of Table 3", many)
-    agree, differ = agree + a, differ + d
+    checks.append(([(f"{lvl:g}", r, PAPER_REL["table2"].get(round(lvl, 4), {}).get("set_size")) for lvl, r in blocks
+                    if r], "at the test-time levels 1−α of Table 2", ""))
+    checks.append(([(r.label, r, PAPER_REL["table3"].get(round(r.group.lam, 4), {}).get("set_size"))
+                    for r in t["table3"].rows if r.group.method == "cofine"], "for the λ of Table 3", ""))
     t4 = _rows(t.get("table4"))
-    if main in t4:
-        a, d = _rel_checks([("D′", t4[main], PAPER_REL["table4"]["set_size"])], "on the OOD scenarios (Table 4)", many)
-        agree, differ = agree + a, differ + d
+    checks.append(([("D′", t4[main], PAPER_REL["table4"]["set_size"])] if main in t4 else [],
+                   "on the OOD scenarios (Table 4)", ""))
+    for pairs, what, tail in checks:
+        a, d = _rel_checks(pairs, what, many)
+        agree += [x + tail for x in a]
+        differ += [x + tail for x in d]
     return agree, differ
 
 
@@ -187,9 +185,10 @@ def prior_diagnosis(a: Analysis, main: Group) -> str:
     )
 
 
-def compare_with_paper(results: dict) -> tuple[list[str], list[str], str]:
-    """(agrees, does not, diagnosis) sentences for a run's results, against the paper's Tables 1–4."""
-    cfg, res = results["config"], Analysis.from_json(results)
+def compare_with_paper(results: dict, analysis: Analysis | None = None) -> tuple[list[str], list[str], str]:
+    """(agrees, does not, diagnosis) sentences for a run's results (``analysis``: their typed form, else
+    read from ``results``), against the paper's Tables 1–4."""
+    cfg, res = results["config"], analysis or Analysis.from_json(results)
     main = Group("cofine", cfg["methods"]["main_lambda"])
     t1 = _rows(res.tables["table1"])
     target = res.tables["table1"].coverage_target
@@ -203,9 +202,9 @@ def compare_with_paper(results: dict) -> tuple[list[str], list[str], str]:
     return agree, differ, prior_diagnosis(res, main)
 
 
-def render_comparison(results: dict) -> str:
+def render_comparison(results: dict, analysis: Analysis | None = None) -> str:
     """Markdown: the two lists (agrees / does not) and the diagnosis, for the README block and REPORT.md."""
-    agree, differ, why = compare_with_paper(results)
+    agree, differ, why = compare_with_paper(results, analysis)
     lines = ["Where the effect agrees with the paper (computed from this run's results.json):", ""]
     lines += [f"- {s}." for s in agree] or ["- nothing of the checks in `cofine.experiments.verdict`."]
     lines += ["", "Where it does not:", ""]

@@ -74,6 +74,13 @@ def available_cores() -> int:
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
 
 
+def threads_per_process(threads: int | None, parallel: int) -> int | None:
+    """``threads`` if set; with ``parallel`` processes at a time, the available cores / ``parallel``; else None."""
+    if threads is not None or parallel <= 1:
+        return threads
+    return max(1, available_cores() // parallel)
+
+
 def machine_description() -> str:
     """CPU/GPU of this machine in words, for the report header."""
     cpu = platform.processor() or platform.machine()
