@@ -38,6 +38,11 @@ def test_evaluate_with_calibration_file(files, capsys):
     assert row["coverage_target"] == pytest.approx(0.9) and row["n_cal"] == 80
     assert set(row["per_family"]) == {"GoTo", "PickUp", "PickUpThenGoTo", "PutNext"}
     assert res["calibration_source"]["calibration"] == str(calib)
+    assert "per_action" not in res
+    assert main(["evaluate", str(val), "--calibration", str(calib), "--per-action", "--out", str(out), "--overwrite"]) == 0
+    assert "top-1 recall" in capsys.readouterr().out
+    per = json.loads(out.read_text())["per_action"]
+    assert sum(r["expert_steps"] for r in per) == sum(len(a) for a in acts) == sum(r["ranked_first"] for r in per)
 
 
 def test_evaluate_several_alphas(files, capsys):
@@ -75,7 +80,10 @@ def test_too_few_calibration_scenarios_are_reported_per_alpha(tmp_path, capsys, 
         warnings.simplefilter("error")  # told on stderr from the rows' full_sets, not by a Python warning
         assert main(["evaluate", str(val), "--cal-scores", str(cal), "--alpha", "0.05", "--alpha", "0.5"]) == 0
     err = capsys.readouterr().err
-    assert "cofine: warning: D=10 calibration scenarios are too few for 1-alpha=0.95 (k=11 > D): delta = 0, full sets" in err
+    assert (  # the one k > D text (conformal.full_sets_message), as `cofine calibrate` prints it
+        "cofine: warning: calibration set of D=10 scenarios is too small for 1-alpha=0.95 (k=11 > D): delta = 0, "
+        "every prediction set is the full action set; use at least 19 calibration scenarios"
+    ) in err
     assert "1-alpha=0.5 " not in err and err.count("cofine: warning:") == 1
 
 

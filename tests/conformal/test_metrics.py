@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from cofine.cli.evaluate import text_table
-from cofine.conformal import calibrate, evaluate_sets, sweep_alphas
+from cofine.conformal import calibrate, evaluate_sets, per_action_top1, sweep_alphas
 from cofine.errors import CofineError
 
 Z = [0.0, 0.0, 0.0]
@@ -110,3 +110,16 @@ def test_format_table_layout():
     assert f"{r['set_size']:.3f}" in line and f"{100 * r['coverage']:.1f}%" in line
     labelled = text_table([{**r, "method": "UA"}], label_key="method")
     assert "Method" in labelled.splitlines()[0] and "UA" in labelled.splitlines()[2]
+
+
+def test_per_action_top1_on_the_hand_table():
+    # argmax per step: V1 0, 1 | V2 0 (tie: the first) | V3 4, 5 | V4 0 | V5 0; expert 0, 2 | 3 | 4, 5 | 1 | 2
+    rows = per_action_top1(PROBS, ACTS)
+    assert [r["expert_steps"] for r in rows] == [1, 1, 2, 1, 1, 1]
+    assert [r["ranked_first"] for r in rows] == [4, 1, 0, 0, 1, 1]
+    assert [r["top1_recall"] for r in rows] == [1.0, 0.0, 0.0, 0.0, 1.0, 1.0]
+    assert rows[3]["name"] == "pick up object"
+    prior = per_action_top1([np.tile([0.1, 0.1, 0.5, 0.1, 0.1, 0.1], (3, 1))], [np.array([2, 2, 3])])
+    assert prior[2]["top1_recall"] == 1.0 and prior[3]["top1_recall"] == 0.0 and prior[0]["top1_recall"] is None
+    with pytest.raises(CofineError, match="do not fit"):
+        per_action_top1([np.zeros((2, 6))], [np.array([0])])

@@ -7,9 +7,12 @@ import sys
 from pathlib import Path
 
 from cofine.conformal import (
+    Calibration,
     check_alpha,
     evaluate_sets,
+    full_sets_message,
     identity_mismatch,
+    per_action_top1,
     read_calibration,
     sweep_alphas,
 )
@@ -40,6 +43,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--out", metavar="RESULT.json", help="write the results as JSON")
     p.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
     p.add_argument("--per-family", action="store_true", help="also print one table per mission family")
+    p.add_argument("--per-action", action="store_true",
+                   help="also print, per expert action, how often the model ranks it first (is it more than the prior?)")
     p.add_argument(
         "--allow-mismatch", action="store_true", help="allow calibration and validation from different models"
     )
@@ -87,11 +92,8 @@ def _rows_from_cal_scores(args: argparse.Namespace, val: tuple, val_header: dict
     rows = sweep_alphas(cal_probs, cal_actions, val[0], val[1], alphas, families=val[2])
     for r in rows:
         if r["full_sets"]:
-            print(
-                f"cofine: warning: D={r['n_cal']} calibration scenarios are too few for 1-alpha="
-                f"{r['coverage_target']:g} (k={r['k']} > D): delta = 0, full sets",
-                file=sys.stderr,
-            )
+            cal = Calibration(alpha=r["alpha"], delta=0.0, qhat=1.0, k=r["k"], n=r["n_cal"], full_sets=True)
+            print(f"cofine: warning: {full_sets_message(cal)}", file=sys.stderr)
     source = {"cal_scores": args.cal_scores, "cal_scores_sha256": sha256_file(args.cal_scores)}
     source.update(model=cal_header.get("model"), adapter=cal_header.get("adapter"))
     return rows, source
@@ -128,6 +130,10 @@ def run(args: argparse.Namespace) -> int:
             print(
                 text_table(fam_rows, label_key="family", label_header="Family", show_coverage_target=False)
             )
+    actions = per_action_top1(val[0], val[1]) if args.per_action else None
+    if actions is not None:
+        print("\nper expert action (top-1 = the action the model ranks first):")
+        print(action_table(actions))
     if out is not None:
         result = {
             "kind": KIND,
@@ -140,6 +146,7 @@ def run(args: argparse.Namespace) -> int:
             "prompt_style": val_header.get("prompt_style"),
             "calibration_source": source,
             "rows": rows,
+            **({"per_action": actions} if actions is not None else {}),
             "versions": versions(),
         }
         atomic_write_json(out, result, overwrite=args.overwrite)
@@ -175,3 +182,12 @@ def text_table(rows: list[dict], columns: tuple[Column, ...] = COLUMNS + EXTRA_C
         return "  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(items, widths, strict=True)))
 
     return "\n".join([line(headers), "  ".join("-" * w for w in widths), *(line(r) for r in cells)])
+
+
+def action_table(rows: list[dict]) -> str:
+    """``per_action_top1`` rows as text: action, expert steps, top-1 recall, steps ranked first."""
+    lines = [f"{'action':<14} {'expert steps':>12} {'top-1 recall':>12} {'ranked first':>12}"]
+    for r in rows:
+        recall = "-" if r["top1_recall"] is None else f"{100 * r['top1_recall']:.1f}%"
+        lines.append(f"{r['name']:<14} {r['expert_steps']:>12} {recall:>12} {r['ranked_first']:>12}")
+    return "\n".join(lines)

@@ -21,7 +21,7 @@ from cofine.conformal.calibration_file import (
     read_calibration,
     write_calibration,
 )
-from cofine.conformal.metrics import METRIC_KEYS, evaluate_sets, sweep_alphas
+from cofine.conformal.metrics import METRIC_KEYS, evaluate_sets, per_action_top1, sweep_alphas
 
 __all__ = [
     "Calibration",
@@ -36,6 +36,7 @@ __all__ = [
     "full_sets_message",
     "identity_mismatch",
     "nonconformity",
+    "per_action_top1",
     "prediction_sets",
     "read_calibration",
     "sweep_alphas",

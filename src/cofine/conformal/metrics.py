@@ -15,6 +15,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from cofine.actions import ACTIONS, NUM_ACTIONS
 from cofine.conformal.calibration import (
     calibrate_scores,
     check_score_lists,
@@ -140,4 +141,21 @@ def sweep_alphas(
                 **res,
             }
         )
+    return rows
+
+
+def per_action_top1(probs_list: Sequence[np.ndarray], actions_list: Sequence[np.ndarray]) -> list[dict]:
+    """For each action a: the steps where the expert takes it (τ(t) = a), the share of those the model ranks
+    first (its top-1 recall) and how many steps the model ranks a first. A model of the action prior ranks
+    one action first everywhere (recall 1 there, 0 for the others); a model that reads the scene picks up
+    the rarer, local actions too (e.g. "pick up" when the object is in front)."""
+    check_score_lists(probs_list, actions_list)
+    first = np.concatenate(probs_list).argmax(axis=1)  # (N,)
+    expert = np.concatenate(actions_list)  # (N,)
+    rows = []
+    for a in range(NUM_ACTIONS):
+        mine = expert == a  # (N,)
+        rows.append({"action": a, "name": ACTIONS[a], "expert_steps": int(mine.sum()),
+                     "ranked_first": int((first == a).sum()),
+                     "top1_recall": float((first[mine] == a).mean()) if mine.any() else None})
     return rows

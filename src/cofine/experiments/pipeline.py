@@ -69,7 +69,8 @@ def prepare_out(cfg: ExperimentConfig, out: Path, model: str | None) -> None:
         old, new = strip_non_defining(saved.get("config", {})), want["config"]
         diff = diff_keys(old, new)
         if diff:
-            what = "; ".join(f"{k}: {_short(get_dotted(old, k, UNSET))} -> {_short(get_dotted(new, k, UNSET))}" for k in diff[:6])
+            what = "; ".join(f"{k}: {_short(get_dotted(old, k, UNSET))} -> {_short(get_dotted(new, k, UNSET))}"
+                             for k in diff[:6])
             raise CofineError(
                 f"output folder {out} holds a run of a different config ({what}); pass a new --out for this "
                 f"config (or delete {out} if its sub-runs are not needed), or run the same config again to "
