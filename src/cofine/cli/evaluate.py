@@ -92,7 +92,7 @@ def _rows_from_cal_scores(args: argparse.Namespace, val: tuple, val_header: dict
     rows = sweep_alphas(cal_probs, cal_actions, val[0], val[1], alphas, families=val[2])
     for r in rows:
         if r["full_sets"]:
-            cal = Calibration(alpha=r["alpha"], delta=0.0, qhat=1.0, k=r["k"], n=r["n_cal"], full_sets=True)
+            cal = Calibration(alpha=r["alpha"], delta=r["delta"], qhat=r["qhat"], k=r["k"], n=r["n_cal"], full_sets=True)
             print(f"cofine: warning: {full_sets_message(cal)}", file=sys.stderr)
     source = {"cal_scores": args.cal_scores, "cal_scores_sha256": sha256_file(args.cal_scores)}
     source.update(model=cal_header.get("model"), adapter=cal_header.get("adapter"))
