@@ -8,6 +8,7 @@ tests through the ``embedded`` fixture.
 from __future__ import annotations
 
 import os
+import signal
 
 # idle OpenMP threads must sleep, not spin: on a shared CPU spinning threads slow torch 4-70x
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
@@ -18,6 +19,12 @@ import torch  # noqa: E402
 
 # CPU time is shared: keep tests to the default thread count but never oversubscribe
 torch.set_num_threads(min(torch.get_num_threads(), 2))
+
+# A suite started in the background (``pytest &`` in a script) inherits SIGINT ignored, and so would every
+# `cofine` child a test starts: the Ctrl-C tests would then time out although cofine is right to respect
+# an ignored SIGINT. The tests play a foreground terminal, so their children start with the default.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 @pytest.fixture(scope="session")
