@@ -54,14 +54,34 @@ class DifferenceCI:
         return {"metric": self.metric, "diff": self.diff, "lo": self.lo, "hi": self.hi, "level": self.level, "n_boot": self.n_boot}
 
 
-def _per_scenario(val: Sequence[np.ndarray], val_actions: Sequence[np.ndarray], delta: float) -> np.ndarray:
+@dataclass(frozen=True)
+class _Steps:
+    """One model's validation steps flattened once: probabilities, the expert action's, scenario index."""
+
+    probs: np.ndarray  # (T, 6)
+    true: np.ndarray  # (T,) g(a*_t | ℓ(t)) of the expert action
+    scenario: np.ndarray  # (T,) index of the step's scenario in 0..D-1
+    steps: np.ndarray  # (D,) H_i
+
+    @classmethod
+    def of(cls, val: Sequence[np.ndarray], val_actions: Sequence[np.ndarray]) -> _Steps:
+        probs = np.concatenate([np.asarray(p) for p in val])  # (T, 6)
+        acts = np.concatenate([np.asarray(a) for a in val_actions])  # (T,)
+        steps = np.array([len(a) for a in val_actions])  # (D,)
+        return cls(probs, probs[np.arange(len(acts)), acts], np.repeat(np.arange(len(steps)), steps), steps)
+
+
+def _per_scenario(steps: _Steps, delta: float) -> np.ndarray:
     """(D, 5) per validation scenario: summed |C(t)|, helped steps, steps, covered at every step, all singletons."""
-    out = np.empty((len(val), 5))
-    for i, (p, a) in enumerate(zip(val, val_actions, strict=True)):
-        sets = np.asarray(p) >= delta  # (H, 6)
-        size = sets.sum(axis=1)  # (H,)
-        out[i] = (size.sum(), (size > 1).sum(), len(a), sets[np.arange(len(a)), a].all(), (size == 1).all())
-    return out
+    size = (steps.probs >= delta).sum(axis=1)  # (T,)
+    d = len(steps.steps)
+
+    def per(x: np.ndarray) -> np.ndarray:  # (T,) -> (D,) sum over each scenario's steps
+        return np.bincount(steps.scenario, weights=x, minlength=d)
+
+    missed = per((steps.true < delta).astype(float))  # steps whose set lacks the expert action
+    return np.stack([per(size.astype(float)), per((size > 1).astype(float)), steps.steps.astype(float),
+                     missed == 0, per((size != 1).astype(float)) == 0], axis=1).astype(float)
 
 
 def _metrics(stats: np.ndarray, weights: np.ndarray) -> dict[str, float]:
@@ -103,13 +123,14 @@ def paired_difference_ci(
     if unknown:
         raise CofineError(f"unknown metrics {unknown}; choose from {', '.join(DIFF_METRICS)}")
     conf = {(k, s): true_action_scores(m.cal, cal_actions) for k, ms in (("a", a), ("b", b)) for s, m in enumerate(ms)}
+    val = {(k, s): _Steps.of(m.val, val_actions) for k, ms in (("a", a), ("b", b)) for s, m in enumerate(ms)}
     n_seed, n_cal, n_val = len(a), len(cal_actions), len(val_actions)
 
     def diff(seed_counts: np.ndarray, cal_counts: np.ndarray, val_w: np.ndarray) -> dict[str, float]:
         sums = {"a": dict.fromkeys(metrics, 0.0), "b": dict.fromkeys(metrics, 0.0)}
         for s in np.flatnonzero(seed_counts):
-            for k, ms in (("a", a), ("b", b)):
-                stats = _per_scenario(ms[s].val, val_actions, _delta(conf[k, s], cal_counts, alpha))
+            for k in ("a", "b"):
+                stats = _per_scenario(val[k, s], _delta(conf[k, s], cal_counts, alpha))
                 for m, v in _metrics(stats, val_w).items():
                     if m in sums[k]:
                         sums[k][m] += seed_counts[s] * v

@@ -6,6 +6,8 @@ toy width, and the full 262,144-token vocabulary so the real Gemma 3 tokenizer d
 
 from __future__ import annotations
 
+import copy
+
 import torch
 
 from cofine.errors import CofineError
@@ -59,15 +61,22 @@ def tiny_config(**overrides):
     return Gemma3TextConfig(**{**TINY_DEFAULTS, **overrides})
 
 
-def build_tiny(seed: int = 0, **overrides) -> torch.nn.Module:
-    """A fp32 ``Gemma3ForCausalLM`` with weights drawn from ``torch.manual_seed(seed)``."""
-    from transformers import Gemma3ForCausalLM
+_BUILT: dict[tuple, torch.nn.Module] = {}  # (seed, overrides) -> the model as drawn, copied for each caller
 
-    cfg = tiny_config(**overrides)
-    gen_state = torch.random.get_rng_state()
-    try:
-        torch.manual_seed(seed)
-        model = Gemma3ForCausalLM(cfg)
-    finally:
-        torch.random.set_rng_state(gen_state)
-    return model.eval()
+
+def build_tiny(seed: int = 0, **overrides) -> torch.nn.Module:
+    """A fp32 ``Gemma3ForCausalLM`` with weights drawn from ``torch.manual_seed(seed)``: a fresh copy of
+    the one this process drew first (drawing the 262,144-row embedding takes about a second; a smoke
+    sweep loads the tiny model 30 times)."""
+    key = (seed, tuple(sorted((k, repr(v)) for k, v in overrides.items())))
+    if key not in _BUILT:
+        from transformers import Gemma3ForCausalLM
+
+        cfg = tiny_config(**overrides)
+        gen_state = torch.random.get_rng_state()
+        try:
+            torch.manual_seed(seed)
+            _BUILT[key] = Gemma3ForCausalLM(cfg).eval()
+        finally:
+            torch.random.set_rng_state(gen_state)
+    return copy.deepcopy(_BUILT[key])

@@ -196,7 +196,8 @@ class _Run:
     epoch: int = 0  # last finished epoch
     delta: float | None = None
     log: list[dict] = field(default_factory=list)
-    last_plot: float = 0.0
+    last_plot: float = 0.0  # 0 = not plotted by this process yet
+    started: float = field(default_factory=time.monotonic)
     split: int = 0  # N: layers below are frozen and their output cached (lora.top_layers)
     hidden: list | None = None  # (T_i, H) h_N of every training pair when split > 0
     prefix: Any = None  # the open PrefixCache (split > 0), shared with every δ of the run
@@ -279,13 +280,14 @@ def _epoch(run: _Run, epoch: int, bar) -> None:
 
 
 def _save(run: _Run) -> None:
-    """Per-epoch checkpoint, log.jsonl and (at most once a minute, and at the end) curves.png."""
+    """Per-epoch checkpoint, log.jsonl and curves.png at the last epoch and once a minute before it (a
+    run of a few seconds, as every smoke model, draws it once)."""
     if run.accel.is_main_process:
         state = {"delta": run.delta, "log": run.log}
         model = run.loaded.model
         ckpt.save_checkpoint(run.run_dir, run.epoch, trainable_state(model), run.optimizer.state_dict(), state)
         write_jsonl(run.run_dir / "log.jsonl", run.log)
-        if run.epoch == run.cfg.optim.epochs or time.monotonic() - run.last_plot > 60:
+        if run.epoch == run.cfg.optim.epochs or time.monotonic() - (run.last_plot or run.started) > 60:
             _plot(run.log, run.run_dir, run.cfg)
             run.last_plot = time.monotonic()
     run.accel.wait_for_everyone()
