@@ -93,6 +93,9 @@ SMALL = [
 ]
 
 
+FEW = ["methods.cofine_lambdas=[0.1]"]  # 13 sub-runs: the worker-pool tests spawn one process per sub-run
+
+
 def _cfg(extra=()):
     return load_experiment_config("smoke", SMALL + list(extra))
 
@@ -172,8 +175,8 @@ class PidStages(FakeStages):
 
 
 def test_parallel_sweep_runs_in_workers_after_deps_and_matches_sequential(tmp_path):
-    seq = run_experiment(_cfg(), tmp_path / "seq", stages=FakeStages())
-    cfg = _cfg(["runtime.parallel=2"])
+    seq = run_experiment(_cfg(FEW), tmp_path / "seq", stages=FakeStages())
+    cfg = _cfg([*FEW, "runtime.parallel=2"])
     par = run_experiment(cfg, tmp_path / "par", stages=PidStages())
     subs = par["run"]["subruns"]
     assert len(subs) == len(plan_subruns(cfg, "tiny")) and all(s["ran"] for s in subs.values())
@@ -185,7 +188,7 @@ def test_parallel_sweep_runs_in_workers_after_deps_and_matches_sequential(tmp_pa
 
 
 def test_parallel_sweep_failure_keeps_finished_subruns_and_resumes(tmp_path):
-    cfg = _cfg(["runtime.parallel=2"])
+    cfg = _cfg([*FEW, "runtime.parallel=2"])
     out = tmp_path / "exp"
     boom = OSError(errno.ENOSPC, "No space left on device")
     with pytest.raises(CofineError, match="disk full while running sub-run train/ua-l0-s1.*free space"):
@@ -212,10 +215,10 @@ def test_parallel_sweep_names_the_subruns_of_a_dead_worker_and_resumes_with_othe
     # the sub-runs in flight are listed in the order the broken futures come back, and the pool kills the
     # healthy worker too, so only "train/ua-l0-s1 is named" and "its deps had finished" are certain
     with pytest.raises(CofineError, match=r"worker process died while running [^(]*train/ua-l0-s1[^(]* \(.*same command again"):
-        run_experiment(_cfg(["runtime.parallel=2"]), out, stages=DyingStages(fail_on="train/ua-l0-s1"))
+        run_experiment(_cfg([*FEW, "runtime.parallel=2"]), out, stages=DyingStages(fail_on="train/ua-l0-s1"))
     assert all((out / "done" / f"data-{s}.json").is_file() for s in ("train", "cal"))  # deps of ua-l0-s1
     assert not (out / "done" / "train-ua-l0-s1.json").exists()
-    res = run_experiment(_cfg(), out, stages=FakeStages())  # runtime.* may change between resumes
+    res = run_experiment(_cfg(FEW), out, stages=FakeStages())  # runtime.* may change between resumes
     subs = res["run"]["subruns"]
     assert subs["train/ua-l0-s1"]["ran"] and not subs["data/train"]["ran"]
 
