@@ -58,7 +58,7 @@ def run_recipe(name: str, style: str, overrides: list[str], args, data: dict[str
             f"data.train={data['train']}",
             f"data.cal={data['cal']}",
             f"data.style={style}",
-            "curriculum=off",
+            *([] if any(o.startswith("curriculum") for o in overrides) else ["curriculum=off"]),  # a recipe may set one
             f"optim.epochs={args.epochs}",
             f"optim.steps_per_epoch={args.steps_per_epoch}",
             "conformal.K=1",
