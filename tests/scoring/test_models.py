@@ -97,6 +97,10 @@ def test_tiny_loads_in_resolved_dtype_and_is_seeded(tiny):
     a, b, c = build_tiny(5), build_tiny(5), build_tiny(6)
     wa, wb, wc = (m.model.layers[0].mlp.up_proj.weight for m in (a, b, c))
     assert torch.equal(wa, wb) and not torch.equal(wa, wc)
+    with torch.no_grad():  # each call is a copy of the process's one draw: a caller's change stays its own
+        wa.add_(1.0)
+    assert torch.equal(build_tiny(5).model.layers[0].mlp.up_proj.weight, wb) and not torch.equal(wa, wb)
+    assert a.lm_head.weight is a.model.embed_tokens.weight  # tied embeddings survive the copy
     with pytest.raises(CofineError, match="integer seed"):
         load_model("tiny:x")
 
