@@ -7,7 +7,8 @@
 #   - LoRA (r 16, α 128) on all seven linear layers of the top 4 of the 18 decoder layers only: the 14
 #     frozen layers below run once per prompt (data/prefix-train, the pre-trained scoring) and every
 #     training step and every later scoring runs the top 4 layers on the cached activations;
-#   - batch 8, lr 3e-4 with a 20-step warm-up and cosine decay, all families mixed (curriculum off);
+#   - batch 8, lr 3e-4 with a 20-step warm-up and cosine decay, all families mixed (curriculum off: one
+#     family per epoch was no better on the learning-curve set);
 #   - warm_start: one cross-entropy (UA) run per seed, 600 steps x 8 = 4,800 examples, from which UA,
 #     UI and every CoFine λ of that seed branch with equal steps (100 x 8 = 800 examples each, δ at
 #     epochs 1 and 2 + the final δ on 30 M_cal scenarios). The CPU budget goes to learning the scenes

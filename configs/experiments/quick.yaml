@@ -7,7 +7,8 @@
 # the top 4 of the 18 decoder layers only, so the 14 frozen layers below run once per prompt
 # (data/prefix-train and the first scoring fill prefix-cache/, every training step and every later
 # scoring runs the top 4 layers only); batch 8, lr 3e-4 with a 20-step warm-up and cosine decay, all
-# families mixed from the start (curriculum off), δ every K = 3 epochs on 30 M_cal scenarios.
+# families mixed from the start (curriculum off: one family per epoch was no better on the learning-curve
+# set), δ every K = 3 epochs on 30 M_cal scenarios.
 # 300 steps x 8 = 2,400 examples per model (the pre-issue-10 preset: 120 x 4 = 480).
 # Measured on 2026-12-15 in a fresh clone (2-core CPU, two sub-runs at a time): 14 min 49 s (set-up 63 s
 # before it); UA 68.3 % per-step top-1 on validation, help 98.4 % (docs/training.md, "CPU recipe").
