@@ -2,7 +2,7 @@
 #
 # The whole §4 pipeline (data, pre-trained, UA/UI/CoFine x seeds, Tables 1-4, REPORT.md, plots) on the
 # tiny random-weight model and a handful of scenarios, in well under 2 minutes on 2 CPU cores. The test
-# suite runs it (tests/test_experiment_smoke.py). Its numbers say nothing about the method.
+# suite runs it (tests/experiments/test_experiment_smoke.py). Its numbers say nothing about the method.
 name: smoke
 model: tiny
 style: compact
