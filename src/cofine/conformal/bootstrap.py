@@ -76,12 +76,11 @@ def _per_scenario(steps: _Steps, delta: float) -> np.ndarray:
     size = (steps.probs >= delta).sum(axis=1)  # (T,)
     d = len(steps.steps)
 
-    def per(x: np.ndarray) -> np.ndarray:  # (T,) -> (D,) sum over each scenario's steps
+    def per(x: np.ndarray) -> np.ndarray:  # (T,) -> (D,) float sum over each scenario's steps
         return np.bincount(steps.scenario, weights=x, minlength=d)
 
-    missed = per((steps.true < delta).astype(float))  # steps whose set lacks the expert action
-    return np.stack([per(size.astype(float)), per((size > 1).astype(float)), steps.steps.astype(float),
-                     missed == 0, per((size != 1).astype(float)) == 0], axis=1).astype(float)
+    missed = per(steps.true < delta)  # steps whose set lacks the expert action
+    return np.stack([per(size), per(size > 1), steps.steps, missed == 0, per(size != 1) == 0], axis=1).astype(float)
 
 
 def _metrics(stats: np.ndarray, weights: np.ndarray) -> dict[str, float]:
