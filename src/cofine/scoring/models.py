@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import functools
 import hashlib
-import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -299,10 +298,8 @@ def load_model(
 
 def _cast_base(peft_model, dev: torch.device, dtype: torch.dtype):
     """Cast a PeftModel's frozen base weights to ``dtype`` but keep trainable adapter weights fp32."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        for p in peft_model.parameters():
-            p.data = p.data.to(dev, dtype=torch.float32 if p.requires_grad else dtype)
+    for p in peft_model.parameters():
+        p.data = p.data.to(dev, dtype=torch.float32 if p.requires_grad else dtype)
     return peft_model
 
 
