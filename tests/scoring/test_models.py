@@ -178,6 +178,28 @@ def test_adapter_loads_merges_and_changes_scores(tmp_path, tiny):
     )
 
 
+def test_adapter_identity_is_the_same_for_the_same_adapter_in_any_folder(tmp_path):
+    from cofine.scoring.adapter_file import adapter_identity
+
+    a = make_adapter(tmp_path / "a" / "adapter", "tiny:0")
+    b = tmp_path / "b" / "adapter"
+    b.mkdir(parents=True)
+    (b / "adapter_model.safetensors").write_bytes((a / "adapter_model.safetensors").read_bytes())
+    config = json.loads((a / "adapter_config.json").read_text())
+    config["target_modules"] = sorted(config["target_modules"], reverse=True)  # peft writes a set's order
+    config["base_model_name_or_path"] = "/elsewhere/tiny"
+    (b / "adapter_config.json").write_text(json.dumps(config))
+    meta = {**json.loads((a / ADAPTER_META).read_text()), "run_config": {"data": {"train": "/other/train.jsonl"}}}
+    (b / ADAPTER_META).write_text(json.dumps(meta))
+    assert adapter_identity(b) == adapter_identity(a)
+    (b / ADAPTER_META).write_text(json.dumps({**meta, "delta": 0.25}))  # another δ is another adapter
+    assert adapter_identity(b) != adapter_identity(a)
+    (b / ADAPTER_META).write_text(json.dumps(meta))
+    other = make_adapter(tmp_path / "c" / "adapter", "tiny:0", seed=1)
+    (b / "adapter_model.safetensors").write_bytes((other / "adapter_model.safetensors").read_bytes())
+    assert adapter_identity(b) != adapter_identity(a)
+
+
 def test_adapter_for_another_base_model(tmp_path):
     adapter = make_adapter(tmp_path / "ad", embedded_identity())
     with pytest.raises(

@@ -1,4 +1,5 @@
-"""The one reader of an adapter folder's own files: ``cofine_adapter.json`` and the LoRA weights.
+"""The one reader of an adapter folder's own files: ``cofine_adapter.json``, the LoRA weights, and the
+adapter's identity computed from them.
 
 peft is only handed a folder these checks passed: given a folder without its weights file peft
 takes the path for a Hugging Face hub id and tries the network, and a truncated file gives a Rust
@@ -7,11 +8,14 @@ deserialisation traceback. Both are CofineErrors here, naming the file and the f
 
 from __future__ import annotations
 
+import hashlib
+import json
 from pathlib import Path
 
 from cofine.errors import CofineError
 from cofine.io import read_json_object
 
+ADAPTER_META = "cofine_adapter.json"  # cofine's own file in an adapter folder (δ, base model, run)
 WEIGHTS = ("adapter_model.safetensors", "adapter_model.bin")
 _FIX = "re-save the adapter (train again, or copy the whole folder `cofine train` wrote)"
 
@@ -51,3 +55,30 @@ def check_adapter_weights(folder: Path) -> Path:
     elif weights.stat().st_size == 0:
         raise CofineError(f"adapter weights {weights} are empty; {_FIX}")
     return weights
+
+
+# what an adapter's identity leaves out: where its base was on disk (the base has its own identity, checked
+# by _apply_adapter) and how it was trained (run_config: data paths, threads, progress)
+_PROVENANCE = {"adapter_config.json": ("base_model_name_or_path",), ADAPTER_META: ("run_config",)}
+
+
+def adapter_identity(adapter: Path) -> str:
+    """``adapter:<folder>@<sha>`` of what the adapter computes and carries: its weight files, its LoRA
+    config and its calibration (δ). The same weights give the same identity in any folder and process:
+    peft's set-valued lists (``target_modules``, in hash-seed order) are sorted, provenance is left out."""
+    h = hashlib.sha256()
+    for f in sorted(adapter.iterdir()):
+        if not f.is_file():
+            continue
+        if f.suffix in {".safetensors", ".bin"}:
+            body = f.read_bytes()
+        elif f.name in _PROVENANCE:
+            d = read_json_object(f, "adapter file", fix=_FIX)
+            d = {k: sorted(v) if isinstance(v, list) and all(isinstance(x, str) for x in v) else v
+                 for k, v in d.items() if k not in _PROVENANCE[f.name]}
+            body = json.dumps(d, sort_keys=True).encode()
+        else:
+            continue
+        h.update(f.name.encode())
+        h.update(body)
+    return f"adapter:{adapter.resolve().name}@{h.hexdigest()[:12]}"

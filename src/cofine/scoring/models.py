@@ -15,12 +15,12 @@ import torch
 
 from cofine.actions import OPTION_TEXTS
 from cofine.errors import CofineError
+from cofine.scoring.adapter_file import ADAPTER_META, adapter_identity
 from cofine.scoring.device import DTYPE_NAMES, resolve_device, resolve_dtype
 from cofine.scoring.gguf import embedded_dir, embedded_identity
 from cofine.scoring.tiny import build_tiny, is_tiny_model, parse_tiny
 
 EMBEDDED = "embedded"
-ADAPTER_META = "cofine_adapter.json"
 # the prompt contract (docs/contracts.md) ends every prompt with this text
 PROBE_PROMPT = "Your next action (choose number):\nAction:"
 
@@ -79,17 +79,6 @@ def _fingerprint_dir(path: Path) -> str:
 
 def _looks_like_path(model: str) -> bool:
     return model.startswith(("/", ".", "~")) or model.count("/") > 1 or "\\" in model or model.endswith("/")
-
-
-def adapter_identity(adapter: Path) -> str:
-    h = hashlib.sha256()
-    for f in sorted(adapter.iterdir()):
-        if f.is_file() and (
-            f.suffix in {".safetensors", ".bin"} or f.name in {"adapter_config.json", ADAPTER_META}
-        ):
-            h.update(f.name.encode())
-            h.update(f.read_bytes())
-    return f"adapter:{adapter.resolve().name}@{h.hexdigest()[:12]}"
 
 
 # ---------------------------------------------------------------- option tokens

@@ -396,7 +396,7 @@ def _plot(log: list[dict], run_dir: Path, cfg: TrainConfig) -> None:
 
 def _finish(run_dir: Path, loaded, cfg: TrainConfig, final, final_metrics: dict, log: list[dict]) -> None:
     """Write the final adapter and calibration.json (both present = the run is complete)."""
-    from cofine.scoring.models import adapter_identity
+    from cofine.scoring.adapter_file import adapter_identity
 
     meta = {
         "base_model": loaded.identity,
