@@ -95,6 +95,13 @@ def test_report_has_tables_figures_and_appendices(tmp_path):
     assert "| score/ua-l0-s0 | 3.0 | reused |" in text
 
 
+def test_report_labels_a_family_subset_as_not_comparable_with_the_paper():
+    assert "only**" not in render_report(_results(), {})
+    results = _results()
+    results["config"]["data"]["families"] = ["GoTo", "PickUp"]
+    assert "**families GoTo, PickUp only**: a subset of the paper's D" in render_report(results, {})
+
+
 def test_report_without_ood_has_no_table4(tmp_path):
     p = write_report(tmp_path / "REPORT.md", _results(ood=False), {})
     text = Path(p).read_text()

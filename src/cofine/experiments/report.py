@@ -71,7 +71,9 @@ def render_report(results: dict, figures: dict[str, Path], analysis: Analysis | 
         f"- model: `{info['model_identity']}` (config `model: {cfg['model']}`)"
         + (f" — {info['model_note']}" if info.get("model_note") else ""),
         f"- data: D (babyai) train {d['n_train']} / cal {d['n_cal']} / val {d['n_val']} scenarios, "
-        f"D′ (minicity) val {d['n_ood']}; prompt style `{cfg['style']}`; data seed {d['seed']}",
+        f"D′ (minicity) val {d['n_ood']}; prompt style `{cfg['style']}`; data seed {d['seed']}"
+        + (f"; **families {', '.join(d['families'])} only**: a subset of the paper's D and D′, so its numbers "
+           "are not comparable with the paper's" if d.get("families") else ""),
         f"- seeds: {cfg['methods']['seeds']}; λ (Ours) = {cfg['methods']['main_lambda']:g}; sub-runs: "
         f"{info['n_subruns']} ({info['n_reused']} reused); sweep time {info['elapsed_s'] / 60:.1f} min this invocation, "
         f"{wall_clock(info)[0] / 60:.1f} min over the invocations that ran sub-runs",
