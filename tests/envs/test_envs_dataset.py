@@ -77,6 +77,7 @@ def test_bad_arguments():
         ({"n": 0}, "positive integer"),
         ({"n": -5}, "positive integer"),
         ({"families": ["GoTo", "Fly"]}, "unknown mission family 'Fly'"),
+        ({"families": []}, "the family list is empty; name at least one of GoTo,PickUp"),
         ({"split": "test"}, "unknown split 'test'"),
         ({"seed": -1}, "non-negative"),
     ]:

@@ -47,11 +47,12 @@ def check_families(families: Sequence[str] | None) -> tuple[str, ...]:
     if families is None:
         return FAMILIES
     fams = tuple(families)
+    if not fams:
+        raise CofineError(f"the family list is empty; name at least one of {','.join(FAMILIES)}, or leave it "
+                          "unset for all four")
     bad = [f for f in fams if f not in FAMILIES]
-    if bad or not fams:
-        raise CofineError(
-            f"unknown mission family {bad[0] if bad else '(empty)'!r}; choose from {','.join(FAMILIES)}"
-        )
+    if bad:
+        raise CofineError(f"unknown mission family {bad[0]!r}; choose from {','.join(FAMILIES)}")
     if len(set(fams)) != len(fams):
         raise CofineError(f"family list {','.join(fams)} repeats a family; name each family once")
     return fams
