@@ -57,9 +57,10 @@ def check_adapter_weights(folder: Path) -> Path:
     return weights
 
 
-# what an adapter's identity leaves out: where its base was on disk (the base has its own identity, checked
-# by _apply_adapter) and how it was trained (run_config: data paths, threads, progress)
-_PROVENANCE = {"adapter_config.json": ("base_model_name_or_path",), ADAPTER_META: ("run_config",)}
+# the JSON files an adapter's identity hashes, each with the provenance keys it leaves out: where the base
+# was on disk (the base has its own identity, checked by _apply_adapter) and how the adapter was trained
+# (run_config: data paths, threads, progress)
+_IDENTITY_JSON = {"adapter_config.json": ("base_model_name_or_path",), ADAPTER_META: ("run_config",)}
 
 
 def adapter_identity(adapter: Path) -> str:
@@ -72,10 +73,10 @@ def adapter_identity(adapter: Path) -> str:
             continue
         if f.suffix in {".safetensors", ".bin"}:
             body = f.read_bytes()
-        elif f.name in _PROVENANCE:
+        elif f.name in _IDENTITY_JSON:
             d = read_json_object(f, "adapter file", fix=_FIX)
             d = {k: sorted(v) if isinstance(v, list) and all(isinstance(x, str) for x in v) else v
-                 for k, v in d.items() if k not in _PROVENANCE[f.name]}
+                 for k, v in d.items() if k not in _IDENTITY_JSON[f.name]}
             body = json.dumps(d, sort_keys=True).encode()
         else:
             continue
