@@ -48,10 +48,11 @@ def generate(out: Path, n_train: int, n_cal: int, seed: int) -> dict[str, Path]:
     return paths
 
 
-def run_recipe(name: str, style: str, overrides: list[str], args, data: dict[str, Path], out: Path) -> list[dict]:
-    from cofine.training import load_train_config, train
+def recipe_config(style: str, overrides: list[str], args, data: dict[str, Path], out: Path):
+    """The TrainConfig of one recipe (a bad override is a CofineError naming the key)."""
+    from cofine.training import load_train_config
 
-    cfg = load_train_config(
+    return load_train_config(
         None,
         [
             *([f"model.name={args.model}"] if args.model else []),
@@ -69,6 +70,11 @@ def run_recipe(name: str, style: str, overrides: list[str], args, data: dict[str
             *overrides,
         ],
     )
+
+
+def run_recipe(name: str, cfg, out: Path) -> list[dict]:
+    from cofine.training import train
+
     run = out / "runs" / name
     t0 = time.perf_counter()
     train(cfg, run, overwrite=run.exists())
@@ -129,7 +135,8 @@ def plot(rows: list[dict], path: Path, base: float) -> None:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--recipes", nargs="*", default=list(RECIPES), help=f"names from {', '.join(RECIPES)}")
+    p.add_argument("--recipes", nargs="*", default=list(RECIPES), choices=list(RECIPES),
+                   help=f"names from {', '.join(RECIPES)}")
     p.add_argument("--recipe", action="append", default=[], metavar="NAME=OVERRIDES",
                    help="an extra recipe: NAME='key=value key=value' (style via data.style=...)")
     p.add_argument("--model", default=None, help="embedded (default), tiny, HF id or folder")
@@ -143,17 +150,25 @@ def main() -> None:
     args = p.parse_args()
     recipes = {n: RECIPES[n] for n in args.recipes}
     for spec in args.recipe:
-        name, _, text = spec.partition("=")
+        name, eq, text = spec.partition("=")
+        if not name or not eq:
+            p.error(f"--recipe {spec!r}: write NAME='key=value ...', e.g. --recipe mine='lora.r=8'")
         recipes[name] = ("compact", shlex.split(text))
     args.out.mkdir(parents=True, exist_ok=True)
     data = generate(args.out, args.n_train, args.n_cal, args.seed)
+    from cofine.errors import CofineError
+
+    try:  # every recipe's config before the first one trains
+        configs = {n: recipe_config(style, ovr, args, data, args.out) for n, (style, ovr) in recipes.items()}
+    except CofineError as e:
+        p.error(str(e))
     base = prior(data["cal"])
     print(f"M_train {args.n_train} / M_cal {args.n_cal} scenarios, {args.epochs} x {args.steps_per_epoch} steps, "
           f"{os.cpu_count()} CPUs, load {os.getloadavg()[0]:.1f}; M_cal prior (majority action) {base:.3f}")
     print(f"{'recipe':14s} {'epoch':>5s} {'examples':>8s} {'min':>6s} {'ex/s':>6s} {'CE':>6s} {'top1':>6s} {'size':>6s} {'help':>6s}")
     rows: list[dict] = []
-    for name, (style, overrides) in recipes.items():
-        for r in run_recipe(name, style, overrides, args, data, args.out):
+    for name, cfg in configs.items():
+        for r in run_recipe(name, cfg, args.out):
             rows.append(r)
             print(f"{name:14s} {r['epoch']!s:>5s} {r['examples']:8d} {r['train_min']:6.1f} {r['examples_per_s']:6.1f} "
                   f"{r['ce']:6.3f} {r['top1']:6.3f} {r['set_size']:6.3f} {r['help']:6.3f}", flush=True)
