@@ -127,13 +127,21 @@ def main() -> None:
     p.add_argument("--variant", choices=["prefix", "cofine", "naive"], help=argparse.SUPPRESS)
     args = p.parse_args()
     if args.variant:
-        print(json.dumps(run_variant(args)))
+        from cofine.errors import CofineError
+
+        try:
+            print(json.dumps(run_variant(args)))
+        except CofineError as e:
+            p.error(str(e))
         return
     results = {}
     for variant in ("prefix", "cofine", "naive"):
         cmd = [sys.executable, __file__, "--variant", variant, *sys.argv[1:]]
-        out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
-        results[variant] = json.loads(out.strip().splitlines()[-1])
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        if proc.returncode != 0:  # the variant's own error message, not a traceback of this process
+            sys.stderr.write(proc.stderr)
+            sys.exit(proc.returncode)
+        results[variant] = json.loads(proc.stdout.strip().splitlines()[-1])
     f, c, n = results["prefix"], results["cofine"], results["naive"]
     print(f"model {args.model or 'embedded'}, style {args.style}, batch {args.batch_size}, {c['steps']} timed steps "
           f"(+{args.warmup} warm-up), {os.cpu_count()} CPUs, {args.threads or 'default'} torch threads, "
