@@ -1,0 +1,31 @@
+"""bench/ scripts: bad input is a one-line usage error with exit 2, never a traceback."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+BENCH = Path(__file__).parents[1] / "bench"
+
+
+def _run(script: str, *argv: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, str(BENCH / script), *argv], capture_output=True, text=True, timeout=300)
+
+
+@pytest.mark.parametrize(
+    ("script", "argv", "message"),
+    [
+        ("bench_learning.py", ["--recipes", "nosuch"], "invalid choice: 'nosuch'"),
+        ("bench_learning.py", ["--recipes", "--recipe", "lora.r"], "--recipe 'lora.r': write NAME='key=value ...'"),
+        ("bench_learning.py", ["--model", "tiny", "--recipes", "--recipe", "x=lora.rank=4", "--n-train", "2",
+                               "--n-cal", "2"], "unknown config key 'lora.rank' in section 'lora'"),
+        ("bench_training.py", ["--model", "/nosuch/model", "--steps", "1"], "model path /nosuch/model does not exist"),
+    ],
+)
+def test_bad_input_is_a_one_line_error(tmp_path, script, argv, message):
+    res = _run(script, *argv, *(["--out", str(tmp_path)] if script == "bench_learning.py" else []))
+    assert res.returncode == 2, res.stderr
+    assert message in res.stderr and "Traceback" not in res.stderr
