@@ -68,15 +68,7 @@ def _rows_from_calibration(args: argparse.Namespace, val: tuple, val_header: dic
         raise CofineError("--alpha goes with --cal-scores; a --calibration file already fixes alpha")
     cal, rec = read_calibration(args.calibration)
     _check_identity(rec, args.calibration, val_header, args.scores, args.allow_mismatch)
-    res = evaluate_sets(val[0], val[1], cal.delta, families=val[2])
-    row = {
-        "alpha": cal.alpha,
-        "coverage_target": 1.0 - cal.alpha,
-        "qhat": cal.qhat,
-        "k": cal.k,
-        "n_cal": cal.n,
-    }
-    row.update(full_sets=cal.full_sets, **res)
+    row = {**cal.row(), **evaluate_sets(val[0], val[1], cal.delta, families=val[2])}
     source = {"calibration": args.calibration, "calibration_sha256": sha256_file(args.calibration)}
     source.update(cal_scores=rec.get("scores"), model=rec.get("model"), adapter=rec.get("adapter"))
     return [row], source

@@ -105,6 +105,11 @@ class Calibration:
     def to_dict(self) -> dict:
         return asdict(self)
 
+    def row(self) -> dict:
+        """The calibration columns of a metrics row (``sweep_alphas``, ``cofine evaluate``)."""
+        return {"alpha": self.alpha, "coverage_target": 1.0 - self.alpha, "qhat": self.qhat, "k": self.k,
+                "n_cal": self.n, "full_sets": self.full_sets}
+
     @classmethod
     def from_dict(cls, d: dict) -> Calibration:
         try:

@@ -129,18 +129,7 @@ def sweep_alphas(
     rows = []
     for alpha in alphas:
         cal = calibrate_scores(conformity, alpha)  # k > D is reported per row as full_sets
-        res = evaluate_sets(val_probs, val_actions, cal.delta, families)
-        rows.append(
-            {
-                "alpha": cal.alpha,
-                "coverage_target": 1.0 - cal.alpha,
-                "qhat": cal.qhat,
-                "k": cal.k,
-                "n_cal": cal.n,
-                "full_sets": cal.full_sets,
-                **res,
-            }
-        )
+        rows.append({**cal.row(), **evaluate_sets(val_probs, val_actions, cal.delta, families)})
     return rows
 
 

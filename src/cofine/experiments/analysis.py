@@ -21,6 +21,7 @@ from cofine.actions import NUM_ACTIONS
 from cofine.conformal import (
     calibrate_scores,
     evaluate_sets,
+    per_action_top1,
     prediction_sets,
     sweep_alphas,
     true_action_scores,
@@ -79,22 +80,12 @@ def evaluate_model(
         "full_sets": [bool(r["full_sets"]) for r in rows],  # k > D: q̂ = +∞, every set is all options
     }
     delta = out["levels"][level_key(main_level)]["delta"]
-    # which action the model ranks first, and which the expert took, over all steps (a model of the
-    # action prior picks one action everywhere)
-    out["argmax_counts"] = {
-        split: np.bincount(np.concatenate(p).argmax(axis=1), minlength=NUM_ACTIONS).astype(int).tolist()
-        for split, (_, p, _, _) in evals.items()
-    }
-    out["expert_counts"] = {
-        split: np.bincount(np.concatenate(a), minlength=NUM_ACTIONS).astype(int).tolist()
-        for split, (_, _, a, _) in evals.items()
-    }
-    out["set_size_hist"] = {
-        split: np.bincount(prediction_sets(np.concatenate(p), delta).sum(axis=1), minlength=NUM_ACTIONS + 1)
-        .astype(int)
-        .tolist()
-        for split, (_, p, _, _) in evals.items()
-    }
+    for split, (_, p, a, _) in evals.items():  # a model of the action prior ranks one action first everywhere
+        per_action = per_action_top1(p, a)
+        out.setdefault("argmax_counts", {})[split] = [r["ranked_first"] for r in per_action]
+        out.setdefault("expert_counts", {})[split] = [r["expert_steps"] for r in per_action]
+        sizes = prediction_sets(np.concatenate(p), delta).sum(axis=1)  # (N,)
+        out.setdefault("set_size_hist", {})[split] = np.bincount(sizes, minlength=NUM_ACTIONS + 1).tolist()
     return out
 
 
@@ -175,78 +166,78 @@ def aggregate(models: dict[str, dict], groups: dict[Group, list[str]], spread: s
     """Per group: {level: {split: {metric: Stats, "per_family": {family: {metric: Stats}}}}}, curves, hist."""
     out: dict[Group, GroupResult] = {}
     for g, names in sorted(groups.items(), key=lambda item: item[0].rank):  # table order, also from a file
-        ms = [models[n] for n in names if n in models]
-        if ms:
-            out[g] = _aggregate_group(g, names, ms, spread)
+        model_results = [models[n] for n in names if n in models]
+        if model_results:
+            out[g] = _aggregate_group(g, names, model_results, spread)
     return out
 
 
-def _aggregate_group(g: Group, names: list[str], ms: list[dict], spread: str) -> GroupResult:
+def _aggregate_group(g: Group, names: list[str], model_results: list[dict], spread: str) -> GroupResult:
     metrics = TABLE_METRICS + EXTRA_METRICS
     levels: dict[str, Any] = {}
-    for lk in ms[0]["levels"]:
-        levels[lk] = {
-            "delta": stats([m["levels"][lk]["delta"] for m in ms], spread),
-            "full_sets": any(m["levels"][lk].get("full_sets", False) for m in ms),  # k > D: all sets full
+    for level in model_results[0]["levels"]:
+        levels[level] = {
+            "delta": stats([m["levels"][level]["delta"] for m in model_results], spread),
+            "full_sets": any(m["levels"][level].get("full_sets", False) for m in model_results),  # k > D: all sets full
         }
         for split in ("val", "ood"):
-            if split not in ms[0]["levels"][lk]:
+            if split not in model_results[0]["levels"][level]:
                 continue
-            res = [m["levels"][lk][split] for m in ms]
-            levels[lk][split] = {k: stats([r[k] for r in res], spread) for k in metrics}
-            levels[lk][split]["per_family"] = {
+            res = [m["levels"][level][split] for m in model_results]
+            levels[level][split] = {k: stats([r[k] for r in res], spread) for k in metrics}
+            levels[level][split]["per_family"] = {
                 f: {k: stats([r["per_family"][f][k] for r in res], spread) for k in (*metrics, "n_scenarios")}
                 for f in sorted(res[0].get("per_family", {}))
                 if all(f in r.get("per_family", {}) for r in res)
             }
-    curves = np.asarray([[x["curve"]["val"][m] for m in CURVE_METRICS] for x in ms])  # (seeds, metrics, grid)
+    curves = np.asarray([[x["curve"]["val"][m] for m in CURVE_METRICS] for x in model_results])  # (seeds, metrics, grid)
     curve = {
-        "coverage_target": ms[0]["curve"]["coverage_target"],
+        "coverage_target": model_results[0]["curve"]["coverage_target"],
         **{k: dict(zip(CURVE_METRICS, f(curves, axis=0).tolist(), strict=True))
            for k, f in (("mean", np.mean), ("min", np.min), ("max", np.max))},
-        "full_sets": np.any([x["curve"].get("full_sets", []) for x in ms], axis=0).tolist(),
+        "full_sets": np.any([x["curve"].get("full_sets", []) for x in model_results], axis=0).tolist(),
     }
-    hist = {s: np.sum([x["set_size_hist"][s] for x in ms], axis=0).astype(int).tolist() for s in ms[0]["set_size_hist"]}
+    hist = {s: np.sum([x["set_size_hist"][s] for x in model_results], axis=0).astype(int).tolist() for s in model_results[0]["set_size_hist"]}
     return GroupResult(g, names, levels, curve, hist)
 
 
-def full_set_levels(agg: dict[Group, GroupResult]) -> list[float]:
+def full_set_levels(group_results: dict[Group, GroupResult]) -> list[float]:
     """The 1−α points of the α-curve grid where k = ⌈(D+1)(1−α)⌉ > D (every set full); D is shared by
     every model of a run, so the first group that has the flags tells."""
-    for a in agg.values():
+    for a in group_results.values():
         c = a.curve
         if c.get("full_sets"):
             return [x for x, f in zip(c["coverage_target"], c["full_sets"], strict=True) if f]
     return []
 
 
-def _row(agg: dict[Group, GroupResult], g: Group, label: str, lk: str, split: str, ua: dict) -> Row:
-    cell = agg[g].levels[lk][split]
+def _row(group_results: dict[Group, GroupResult], g: Group, label: str, level: str, split: str, ua: dict) -> Row:
+    cell = group_results[g].levels[level][split]
     metrics = TABLE_METRICS + EXTRA_METRICS
     rel = None if g.method in ("ua", "pretrained") else {k: rel_change(cell[k].mean, ua[k].mean) for k in metrics}
-    return Row(label, g, cell["set_size"].n, agg[g].full_sets(lk), {k: cell[k] for k in metrics}, rel)
+    return Row(label, g, cell["set_size"].n, group_results[g].full_sets(level), {k: cell[k] for k in metrics}, rel)
 
 
-def build_tables(agg: dict[Group, GroupResult], coverage: float, table2_levels: Sequence[float],
+def build_tables(group_results: dict[Group, GroupResult], coverage: float, table2_levels: Sequence[float],
                  main_lambda: float) -> dict[str, Table]:
     """The four tables of §4 (label, Stats per metric, relative change vs UA)."""
-    ua, main, lk = Group("ua"), Group("cofine", main_lambda), level_key(coverage)
+    ua, main, level = Group("ua"), Group("cofine", main_lambda), level_key(coverage)
     ours = f"Ours (λ={main_lambda:g})"
 
     def rows(spec: list[tuple[Group, str]], lkey: str, split: str) -> list[Row]:
-        base = agg[ua].levels[lkey][split]
-        return [_row(agg, g, label, lkey, split, base) for g, label in spec if g in agg and agg[g].cell(lkey, split)]
+        base = group_results[ua].levels[lkey][split]
+        return [_row(group_results, g, label, lkey, split, base) for g, label in spec if g in group_results and group_results[g].cell(lkey, split)]
 
     t1 = [(Group("pretrained"), "Pre-trained"), (ua, "UA"), (Group("ui"), "UI"), (main, ours)]
-    lambdas = sorted((g for g in agg if g.method == "cofine"), key=lambda g: -(g.lam or 0.0))
+    lambdas = sorted((g for g in group_results if g.method == "cofine"), key=lambda g: -(g.lam or 0.0))
     tables = {
-        "table1": Table("val", coverage, rows(t1, lk, "val")),
+        "table1": Table("val", coverage, rows(t1, level, "val")),
         "table2": Table("val", blocks=[(lvl, rows([(ua, "UA"), (main, "Ours")], level_key(lvl), "val"))
                                        for lvl in table2_levels]),
-        "table3": Table("val", coverage, rows([(ua, "UA")] + [(g, f"λ={g.lam:g}") for g in lambdas], lk, "val")),
+        "table3": Table("val", coverage, rows([(ua, "UA")] + [(g, f"λ={g.lam:g}") for g in lambdas], level, "val")),
     }
-    if agg[ua].cell(lk, "ood"):
-        tables["table4"] = Table("ood", coverage, rows([(ua, "UA"), (main, ours)], lk, "ood"))
+    if group_results[ua].cell(level, "ood"):
+        tables["table4"] = Table("ood", coverage, rows([(ua, "UA"), (main, ours)], level, "ood"))
     return tables
 
 
@@ -306,10 +297,10 @@ class Analysis:
     @classmethod
     def from_json(cls, results: dict) -> Analysis:
         """The inverse of :meth:`to_json`, from a results.json (the README block, a re-rendered report)."""
-        def st(d: Any) -> Any:
+        def with_stats(d: Any) -> Any:
             if isinstance(d, dict) and "mean" in d and "values" in d:
                 return Stats(**d)
-            return {k: st(v) for k, v in d.items()} if isinstance(d, dict) else d
+            return {k: with_stats(v) for k, v in d.items()} if isinstance(d, dict) else d
 
         def row(d: dict) -> Row:
             return Row(d["label"], Group.parse(d["group"]), d["n_seeds"], d.get("full_sets", False),
@@ -320,7 +311,7 @@ class Analysis:
             return Table(d["split"], d.get("coverage_target"), [row(r) for r in d.get("rows", [])], blocks,
                          d.get("differences"))
 
-        groups = {Group.parse(k): GroupResult(Group.parse(k), a["models"], st(a["levels"]), a["curve"],
+        groups = {Group.parse(k): GroupResult(Group.parse(k), a["models"], with_stats(a["levels"]), a["curve"],
                                               a["set_size_hist"]) for k, a in results["groups"].items()}
         groups = dict(sorted(groups.items(), key=lambda item: item[0].rank))  # results.json sorts its keys
         return cls(results["models"], groups, {k: table(t) for k, t in results["tables"].items()})
@@ -335,8 +326,8 @@ def analyse(cfg, out: Path, models: list[Model]) -> Analysis:
     groups: dict[Group, list[str]] = {}
     for m in models:
         groups.setdefault(m.group, []).append(m.name)
-    agg = aggregate(per_model, groups, e.spread)
-    tables = build_tables(agg, e.coverage, e.table2_coverages, cfg.methods.main_lambda)
+    group_results = aggregate(per_model, groups, e.spread)
+    tables = build_tables(group_results, e.coverage, e.table2_coverages, cfg.methods.main_lambda)
     ua, main = groups.get(Group("ua"), []), groups.get(Group("cofine", cfg.methods.main_lambda), [])
     if ua and main:  # Table 1's CoFine − UA with a paired 95 % bootstrap interval; seed s with seed s
         pairs = list(zip(ua, main, strict=True))
@@ -345,4 +336,4 @@ def analyse(cfg, out: Path, models: list[Model]) -> Analysis:
             "ci": paired_differences([out / "scores" / u for u, _ in pairs], [out / "scores" / c for _, c in pairs],
                                      e.coverage),
         }
-    return Analysis(per_model, agg, tables)
+    return Analysis(per_model, group_results, tables)

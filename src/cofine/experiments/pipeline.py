@@ -94,17 +94,17 @@ def prepare_out(cfg: ExperimentConfig, out: Path, model: str | None) -> None:
 def make_figures(cfg: ExperimentConfig, out: Path, results: analysis.Analysis, logs: dict) -> dict[str, Path]:
     from cofine.experiments import plots  # matplotlib only where figures are drawn
 
-    lk = analysis.level_key(cfg.eval.coverage)
-    agg, groups_of = results.groups, {m.name: m.group for m in trained_models(cfg)}
+    level = analysis.level_key(cfg.eval.coverage)
+    group_results, groups_of = results.groups, {m.name: m.group for m in trained_models(cfg)}
     figs: dict[str, Path | None] = {
-        "alpha_curves.png": plots.plot_alpha_curves(agg, out / "alpha_curves.png", cfg.eval.coverage),
+        "alpha_curves.png": plots.plot_alpha_curves(group_results, out / "alpha_curves.png", cfg.eval.coverage),
         "training_curves.png": plots.plot_training_curves(logs, groups_of, out / "training_curves.png"),
-        "help_rate_per_family.png": plots.plot_family_help(agg, lk, "val", out / "help_rate_per_family.png"),
-        "set_size_hist.png": plots.plot_set_size_hist(agg, "val", lk, out / "set_size_hist.png"),
+        "help_rate_per_family.png": plots.plot_family_help(group_results, level, "val", out / "help_rate_per_family.png"),
+        "set_size_hist.png": plots.plot_set_size_hist(group_results, "val", level, out / "set_size_hist.png"),
     }
     if cfg.data.n_ood > 0:
         figs["help_rate_per_family_ood.png"] = plots.plot_family_help(
-            agg, lk, "ood", out / "help_rate_per_family_ood.png"
+            group_results, level, "ood", out / "help_rate_per_family_ood.png"
         )
     return {k: v for k, v in figs.items() if v is not None}
 

@@ -54,15 +54,15 @@ def _save(fig: plt.Figure, path: Path) -> Path:
     return path
 
 
-def plot_alpha_curves(agg: dict[Group, GroupResult], path: Path, main_level: float) -> Path:
+def plot_alpha_curves(group_results: dict[Group, GroupResult], path: Path, main_level: float) -> Path:
     """Help rate, set size and coverage against 1−α, one curve per method (mean; band = min–max over seeds)."""
-    groups = list(agg)
+    groups = list(group_results)
     col = _colors(groups)
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
     panels = [("help_rate", "Help rate ↓", 100.0), ("set_size", "Set size ↓", 1.0), ("coverage", "Coverage", 100.0)]
     for ax, (m, title, scale) in zip(axes, panels, strict=True):
         for g in groups:
-            c = agg[g].curve
+            c = group_results[g].curve
             x = 100.0 * np.asarray(c["coverage_target"])
             ax.plot(x, scale * np.asarray(c["mean"][m]), label=g.label, color=col[g], lw=2)
             ax.fill_between(x, scale * np.asarray(c["min"][m]), scale * np.asarray(c["max"][m]), color=col[g], alpha=0.15)
@@ -73,7 +73,7 @@ def plot_alpha_curves(agg: dict[Group, GroupResult], path: Path, main_level: flo
         else:
             ax.set_ylim(0.0, 6.1)
         ax.axvline(100 * main_level, color="grey", ls=":", lw=1)
-        _mark_full_sets(ax, agg)
+        _mark_full_sets(ax, group_results)
         ax.set_xlabel("1−α (%)")
         ax.set_ylabel(title + (" (%)" if scale == 100.0 else ""))
         ax.set_title(title + " vs 1−α (validation, D)")
@@ -82,11 +82,11 @@ def plot_alpha_curves(agg: dict[Group, GroupResult], path: Path, main_level: flo
     return _save(fig, path)
 
 
-def _mark_full_sets(ax, agg: dict[Group, GroupResult]) -> None:
+def _mark_full_sets(ax, group_results: dict[Group, GroupResult]) -> None:
     """Hatch the 1−α range where k = ⌈(D+1)(1−α)⌉ > D: Algorithm 1 has q̂ = +∞ there, every set is full."""
-    full = full_set_levels(agg)
+    full = full_set_levels(group_results)
     if full:
-        top = max(max(a.curve["coverage_target"]) for a in agg.values())
+        top = max(max(a.curve["coverage_target"]) for a in group_results.values())
         ax.axvspan(100 * min(full) - 0.25, 100 * top + 0.25, color="grey", alpha=0.12, hatch="//", lw=0,
                    label="k > D: all sets full")
 
@@ -127,11 +127,11 @@ def _num(x: object) -> bool:
     return isinstance(x, int | float) and not isinstance(x, bool) and np.isfinite(x)
 
 
-def error_bar(st: Stats) -> tuple[float, float]:
+def error_bar(stat: Stats) -> tuple[float, float]:
     """(below, above) the mean: the sample std, or min/max when the run's spread is ``minmax``."""
-    if st.spread == "minmax":
-        return st.mean - st.min, st.max - st.mean
-    return st.std, st.std
+    if stat.spread == "minmax":
+        return stat.mean - stat.min, stat.max - stat.mean
+    return stat.std, stat.std
 
 
 def _bars(ax, groups: list[Group], col: dict, ys: list[list[float]], errs: list | None = None) -> None:
@@ -144,29 +144,29 @@ def _bars(ax, groups: list[Group], col: dict, ys: list[list[float]], errs: list 
     ax.grid(axis="y", alpha=0.3)
 
 
-def plot_family_help(agg: dict[Group, GroupResult], level: str, split: str, path: Path) -> Path | None:
+def plot_family_help(group_results: dict[Group, GroupResult], level: str, split: str, path: Path) -> Path | None:
     """Help rate per mission family (grouped bars, one bar per method; error bar = spread over seeds)."""
-    groups = [g for g in agg if agg[g].cell(level, split)]
-    fams = sorted({f for g in groups for f in agg[g].cell(level, split)["per_family"]})
+    groups = [g for g in group_results if group_results[g].cell(level, split)]
+    fams = sorted({f for g in groups for f in group_results[g].cell(level, split)["per_family"]})
     if not fams:
         return None
     fig, ax = plt.subplots(figsize=(max(6, 1.8 * len(fams) * max(1, len(groups) / 3)), 4))
-    pfs = [agg[g].cell(level, split)["per_family"] for g in groups]
+    pfs = [group_results[g].cell(level, split)["per_family"] for g in groups]
     ys = [[100 * pf[f]["help_rate"].mean if f in pf else np.nan for f in fams] for pf in pfs]
     errs = [np.array([error_bar(pf[f]["help_rate"]) if f in pf else (0.0, 0.0) for f in fams]).T * 100 for pf in pfs]
-    _bars(ax, groups, _colors(list(agg)), ys, errs)  # errs: (2, F) per group
+    _bars(ax, groups, _colors(list(group_results)), ys, errs)  # errs: (2, F) per group
     ax.set_xticks(np.arange(len(fams)), fams)
     ax.set_ylabel("help rate (%)")
     ax.set_title(f"Help rate per mission family at 1−α = {level} ({'D' if split == 'val' else 'D′'})")
     return _save(fig, path)
 
 
-def plot_set_size_hist(agg: dict[Group, GroupResult], split: str, level: str, path: Path) -> Path:
+def plot_set_size_hist(group_results: dict[Group, GroupResult], split: str, level: str, path: Path) -> Path:
     """Fraction of steps with |C(t)| = 0..6 per method, pooled over seeds."""
-    groups = [g for g in agg if split in agg[g].set_size_hist]
+    groups = [g for g in group_results if split in group_results[g].set_size_hist]
     fig, ax = plt.subplots(figsize=(8, 4))
-    hists = [np.asarray(agg[g].set_size_hist[split], dtype=float) for g in groups]
-    _bars(ax, groups, _colors(list(agg)), [100 * h / max(1.0, h.sum()) for h in hists])
+    hists = [np.asarray(group_results[g].set_size_hist[split], dtype=float) for g in groups]
+    _bars(ax, groups, _colors(list(group_results)), [100 * h / max(1.0, h.sum()) for h in hists])
     ax.set_xticks(np.arange(7))
     ax.set_xlabel("|C(t)| (0 = empty set: the robot halts; 1 = acts alone; >1 = asks for help)")
     ax.set_ylabel("steps (%)")

@@ -23,9 +23,9 @@ FIGURES = (
 )
 
 
-def _full_sets_note(agg: dict[Group, GroupResult]) -> str:
+def _full_sets_note(group_results: dict[Group, GroupResult]) -> str:
     """' From 1−α = x % on (hatched), k > D: ...' when the α-grid reaches past the calibration set's size."""
-    full = full_set_levels(agg)
+    full = full_set_levels(group_results)
     if not full:
         return ""
     return (
@@ -34,23 +34,23 @@ def _full_sets_note(agg: dict[Group, GroupResult]) -> str:
     )
 
 
-def _family_table(agg: dict[Group, GroupResult], groups: list[Group], lk: str, split: str) -> str:
+def _family_table(group_results: dict[Group, GroupResult], groups: list[Group], level: str, split: str) -> str:
     body = []
     for g in groups:
-        cell = agg[g].cell(lk, split) if g in agg else None
-        for fam, st in (cell or {}).get("per_family", {}).items():
-            n = int(st["n_scenarios"].mean)
-            body.append([fam, g.label, str(n), *(fmt_cell(st[k], kind, None, b, False) for k, _, kind, b in COLUMNS)])
+        cell = group_results[g].cell(level, split) if g in group_results else None
+        for fam, stat in (cell or {}).get("per_family", {}).items():
+            n = int(stat["n_scenarios"].mean)
+            body.append([fam, g.label, str(n), *(fmt_cell(stat[k], kind, None, b, False) for k, _, kind, b in COLUMNS)])
     body.sort(key=lambda r: r[0])
     return markdown(["Family", "Method", "n", *(c[1] for c in COLUMNS)], body, left=2)
 
 
-def _extra_table(agg: dict[Group, GroupResult], lk: str, split: str) -> str:
+def _extra_table(group_results: dict[Group, GroupResult], level: str, split: str) -> str:
     body = []
-    for g, a in agg.items():
-        cell = a.cell(lk, split)
+    for g, a in group_results.items():
+        cell = a.cell(level, split)
         if cell:
-            delta = a.levels[lk]["delta"]
+            delta = a.levels[level]["delta"]
             body.append([g.label, f"{delta.mean:.4f}",
                          *(fmt_cell(cell[k], kind, None, b, False) for k, _, kind, b in EXTRA_COLUMNS)])
     return markdown(["Method", "δ", *(c[1] for c in EXTRA_COLUMNS)], body)
@@ -61,7 +61,7 @@ def render_report(results: dict, figures: dict[str, Path], analysis: Analysis | 
     written figures; ``analysis`` is the typed form of ``results`` where the caller has it."""
     cfg, info, a = results["config"], results["run"], analysis or Analysis.from_json(results)
     cov = cfg["eval"]["coverage"]
-    lk = level_key(cov)
+    level = level_key(cov)
     d = cfg["data"]
     lines = [
         f"# cofine experiment `{cfg['name']}`",
@@ -96,10 +96,10 @@ def render_report(results: dict, figures: dict[str, Path], analysis: Analysis | 
     if "table4" in t:
         lines.append(render_table("table4", t["table4"], cov, d["n_ood"]))
     lines += ["## Against the paper", "", render_comparison(results, a), "## Figures", ""]
-    agg = a.groups
+    group_results = a.groups
     for fname, caption in FIGURES:
         if fname in figures:
-            lines += [f"**{caption}.**{_full_sets_note(agg) if fname == 'alpha_curves.png' else ''}", ""]
+            lines += [f"**{caption}.**{_full_sets_note(group_results) if fname == 'alpha_curves.png' else ''}", ""]
             lines += [f"![{caption}]({fname})", ""]
     t1_groups = [r.group for r in t["table1"].rows]
     lines += [
@@ -107,14 +107,14 @@ def render_report(results: dict, figures: dict[str, Path], analysis: Analysis | 
         "",
         f"Validation (D) at 1−α = {cov:g}, the models of Table 1:",
         "",
-        _family_table(agg, t1_groups, lk, "val"),
+        _family_table(group_results, t1_groups, level, "val"),
         "",
     ]
     if "table4" in t:
         lines += [
             f"OOD (D′, minicity) at 1−α = {cov:g}, δ calibrated on D:",
             "",
-            _family_table(agg, [r.group for r in t["table4"].rows], lk, "ood"),
+            _family_table(group_results, [r.group for r in t["table4"].rows], level, "ood"),
             "",
         ]
     lines += [
@@ -123,7 +123,7 @@ def render_report(results: dict, figures: dict[str, Path], analysis: Analysis | 
         f"Validation (D) at 1−α = {cov:g}; δ = mean calibrated threshold; empty sets = steps with C(t) = ∅ "
         "(the robot halts; counted as a coverage miss); autonomous success = every set is the singleton {τ(t)}.",
         "",
-        _extra_table(agg, lk, "val"),
+        _extra_table(group_results, level, "val"),
         "",
         "## Appendix C: sub-runs",
         "",

@@ -119,29 +119,29 @@ class RealStages:
         missing model path fail before the run folder is claimed)."""
         from cofine.scoring import check_model
 
-        for sr in subruns:
-            if sr.kind == "train":
-                self.train_config(sr.spec, out)
-        for model in sorted({sr.spec["model"] for sr in subruns if sr.kind == "score"}, key=str):
+        for subrun in subruns:
+            if subrun.kind == "train":
+                self.train_config(subrun.spec, out)
+        for model in sorted({subrun.spec["model"] for subrun in subruns if subrun.kind == "score"}, key=str):
             check_model(model)
 
     # ------------------------------------------------------------ execution
 
-    def __call__(self, sr: SubRun, out: Path) -> dict:
-        return {"data": self.data, "train": self.train, "score": self.score}[sr.kind](sr, out)
+    def __call__(self, subrun: SubRun, out: Path) -> dict:
+        return {"data": self.data, "train": self.train, "score": self.score}[subrun.kind](subrun, out)
 
-    def data(self, sr: SubRun, out: Path) -> dict:
+    def data(self, subrun: SubRun, out: Path) -> dict:
         from cofine.envs import generate_dataset
 
-        s = sr.spec
+        s = subrun.spec
         if "prefix_of" in s:
             return self._prefix(s, out)
         if "subset_of" in s:  # the first n scenarios of another split (families are interleaved)
             src = read_jsonl(out / "data" / f"{s['subset_of']}.jsonl")[: s["n"]]
-            path = out / "data" / f"{sr.name}.jsonl"
+            path = out / "data" / f"{subrun.name}.jsonl"
             write_jsonl(path, src)
             return {"path": str(path.relative_to(out)), "n": len(src)}
-        records, st = generate_dataset(
+        records, stats = generate_dataset(
             s["distribution"],
             s["split"],
             s["n"],
@@ -151,26 +151,26 @@ class RealStages:
             horizon_cap=s["horizon_cap"],
             progress=self.runtime["progress"],
         )
-        path = out / "data" / f"{sr.name}.jsonl"
+        path = out / "data" / f"{subrun.name}.jsonl"
         write_jsonl(path, records)
-        return {"path": str(path.relative_to(out)), "n": len(records), "stats": st}
+        return {"path": str(path.relative_to(out)), "n": len(records), "stats": stats}
 
-    def train(self, sr: SubRun, out: Path) -> dict:
+    def train(self, subrun: SubRun, out: Path) -> dict:
         from cofine.training import train
 
-        run_dir = out / "runs" / sr.name
+        run_dir = out / "runs" / subrun.name
         resume = run_dir.is_dir() and any(run_dir.iterdir())
-        final = Path(train(self.train_config(sr.spec, out), run_dir, resume=resume))
+        final = Path(train(self.train_config(subrun.spec, out), run_dir, resume=resume))
         meta = read_json_object(final / "adapter" / "cofine_adapter.json", "adapter metadata",
-                                fix=f"delete {run_dir} to train {sr.name} again")
+                                fix=f"delete {run_dir} to train {subrun.name} again")
         return {"run_dir": str(run_dir.relative_to(out)), "resumed": resume, "delta": meta.get("delta")}
 
-    def score(self, sr: SubRun, out: Path) -> dict:
+    def score(self, subrun: SubRun, out: Path) -> dict:
         from cofine.conformal import identity_mismatch
         from cofine.scores_file import read_scores, write_scores
         from cofine.scoring import Scorer, load_model, score_rows, scores_header
 
-        s = sr.spec
+        s = subrun.spec
         adapter = str(out / s["adapter"]) if s["adapter"] else None
         loaded = load_model(s["model"], adapter=adapter, device=self.runtime["device"], dtype=s["dtype"])
         split = self._prefix_split(loaded)
@@ -183,7 +183,7 @@ class RealStages:
         )
         done = {}
         for split in s["splits"]:
-            path = out / "scores" / sr.name / f"{split}.jsonl"
+            path = out / "scores" / subrun.name / f"{split}.jsonl"
             if path.is_file():  # written atomically by an interrupted earlier attempt: reuse if same model
                 want = {"model": loaded.identity, "adapter": loaded.adapter_identity, "prompt_style": s["style"]}
                 if not identity_mismatch(read_scores(path)[0], want):

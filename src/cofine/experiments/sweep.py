@@ -112,7 +112,7 @@ class SubRun:
 class Stages(Protocol):
     """What the sweep needs from the layers below (``stages.RealStages``; the tests' fake)."""
 
-    def __call__(self, sr: SubRun, out: Path) -> dict:
+    def __call__(self, subrun: SubRun, out: Path) -> dict:
         """Execute one sub-run into ``out``; returns a JSON-able summary for its done-marker."""
 
     def check(self, subruns: list[SubRun], out: Path) -> None:
@@ -173,20 +173,20 @@ def plan_subruns(cfg: ExperimentConfig, model: str | None) -> list[SubRun]:
     common = {**base, "alpha": round(1.0 - cfg.eval.coverage, 10), "cal": cal, "train": cfg.train}
     warm = cfg.warm_start.enabled
     if warm:  # one cross-entropy warm start per seed; every model of that seed forks from it
-        for seed in sorted({tm.seed for tm in trained_models(cfg)}):
+        for seed in sorted({trained.seed for trained in trained_models(cfg)}):
             w = Model("warm", 0.0, seed)
             spec = {**common, "method": "ua", "lambda": 0.0, "seed": seed, "train_extra": cfg.warm_start.train}
             subs.append(SubRun("train", w.name, spec, train_deps, w))
-    for tm in trained_models(cfg):
-        spec = {**common, "method": tm.method, "lambda": tm.lam, "seed": tm.seed}
+    for trained in trained_models(cfg):
+        spec = {**common, "method": trained.method, "lambda": trained.lam, "seed": trained.seed}
         deps = train_deps
         if warm:
-            w = Model("warm", 0.0, tm.seed)
+            w = Model("warm", 0.0, trained.seed)
             spec["init"] = f"runs/{w.name}/adapter"
             deps = (*train_deps, f"train/{w.name}")
-        subs.append(SubRun("train", tm.name, spec, deps, tm))
-        sspec = {**base, "adapter": f"runs/{tm.name}/adapter", "splits": splits}
-        subs.append(SubRun("score", tm.name, sspec, (f"train/{tm.name}", *data_keys), tm))
+        subs.append(SubRun("train", trained.name, spec, deps, trained))
+        sspec = {**base, "adapter": f"runs/{trained.name}/adapter", "splits": splits}
+        subs.append(SubRun("score", trained.name, sspec, (f"train/{trained.name}", *data_keys), trained))
     return subs
 
 
@@ -205,19 +205,19 @@ A_PRIORI_COSTS = {
 }
 
 
-def a_priori_seconds(sr: SubRun, cfg: ExperimentConfig, costs: dict[str, float],
+def a_priori_seconds(subrun: SubRun, cfg: ExperimentConfig, costs: dict[str, float],
                      train_examples: Callable[[dict], tuple[int, int]]) -> float:
     """A rough cost of one sub-run from :data:`A_PRIORI_COSTS` (``--plan`` only; the ETA is measured)."""
     top = train_value(cfg, "lora.top_layers") is not None
     prompt = costs["prompt_top" if top else "prompt"]
-    if sr.kind == "data":
-        if "prefix_of" in sr.spec:
+    if subrun.kind == "data":
+        if "prefix_of" in subrun.spec:
             return STEPS_PER_SCENARIO * cfg.data.n_train * costs["prompt"]
-        return sr.spec["n"] * costs["scenario"]
-    if sr.kind == "score":
-        n = sum(_data_spec(cfg, s)["n"] for s in sr.spec["splits"]) * STEPS_PER_SCENARIO
-        return n * (costs["prompt"] if sr.model == PRETRAINED else prompt)
-    examples, recal = train_examples(sr.spec)
+        return subrun.spec["n"] * costs["scenario"]
+    if subrun.kind == "score":
+        n = sum(_data_spec(cfg, s)["n"] for s in subrun.spec["splits"]) * STEPS_PER_SCENARIO
+        return n * (costs["prompt"] if subrun.model == PRETRAINED else prompt)
+    examples, recal = train_examples(subrun.spec)
     n_cal = cfg.data.n_cal_train or cfg.data.n_cal
     return examples * costs["example_top" if top else "example"] + (recal + 1) * STEPS_PER_SCENARIO * n_cal * prompt
 
@@ -236,8 +236,8 @@ def a_priori_costs(cfg: ExperimentConfig) -> dict[str, float]:
 def plan_lines(subruns: list[SubRun], cfg: ExperimentConfig, stages: Stages, out: Path) -> list[str]:
     """``--plan``: every sub-run with its a-priori minutes and a rough total for ``runtime.parallel``."""
     costs = a_priori_costs(cfg)
-    secs = [a_priori_seconds(sr, cfg, costs, lambda spec: stages.train_examples(spec, out)) for sr in subruns]
-    lines = [f"{i:>3}. {sr.key:<28} ~{s / 60:6.1f} min" for i, (sr, s) in enumerate(zip(subruns, secs, strict=True), 1)]
+    secs = [a_priori_seconds(subrun, cfg, costs, lambda spec: stages.train_examples(spec, out)) for subrun in subruns]
+    lines = [f"{i:>3}. {subrun.key:<28} ~{s / 60:6.1f} min" for i, (subrun, s) in enumerate(zip(subruns, secs, strict=True), 1)]
     p = cfg.runtime.parallel
     at_once = f", {p} sub-runs at a time" if p > 1 else ""
     lines.append(f"total ~{math.ceil(sum(secs) / p / 60)} min (a-priori estimate from A_PRIORI_COSTS{at_once}; "
@@ -247,43 +247,43 @@ def plan_lines(subruns: list[SubRun], cfg: ExperimentConfig, stages: Stages, out
 
 # ----------------------------------------------------------------- done-markers
 
-def marker_path(out: Path, sr: SubRun) -> Path:
-    return out / "done" / f"{sr.kind}-{sr.name}.json"
+def marker_path(out: Path, subrun: SubRun) -> Path:
+    return out / "done" / f"{subrun.kind}-{subrun.name}.json"
 
 
 def _jsonable(x: Any) -> Any:
     return json.loads(json.dumps(x, sort_keys=True))
 
 
-def read_marker(out: Path, sr: SubRun) -> dict | None:
-    """The done-marker of ``sr`` or None; a marker written for another spec is an error (never re-run)."""
-    p = marker_path(out, sr)
+def read_marker(out: Path, subrun: SubRun) -> dict | None:
+    """The done-marker of ``subrun`` or None; a marker written for another spec is an error (never re-run)."""
+    p = marker_path(out, subrun)
     if not p.is_file():
         return None
-    m = read_json_object(p, f"done-marker of sub-run {sr.key}",
-                         fix=f"delete it to re-run sub-run {sr.key} (its outputs are kept)")
-    if _jsonable(m.get("spec")) != _jsonable(sr.spec):
+    m = read_json_object(p, f"done-marker of sub-run {subrun.key}",
+                         fix=f"delete it to re-run sub-run {subrun.key} (its outputs are kept)")
+    if _jsonable(m.get("spec")) != _jsonable(subrun.spec):
         raise CofineError(
-            f"sub-run {sr.key} in {out} finished with a different spec than planned now; "
+            f"sub-run {subrun.key} in {out} finished with a different spec than planned now; "
             "use a new --out (finished sub-runs are never overwritten)"
         )
     return m
 
 
-def run_one(execute: Callable[[SubRun, Path], dict], sr: SubRun, out: Path) -> dict:
-    """Execute ``sr`` and write its done-marker (in this process or in a worker, so a finished sub-run's
+def run_one(execute: Callable[[SubRun, Path], dict], subrun: SubRun, out: Path) -> dict:
+    """Execute ``subrun`` and write its done-marker (in this process or in a worker, so a finished sub-run's
     marker is on disk at once); a full disk becomes a DiskFullError naming the sub-run and the fix."""
     t = time.monotonic()
     try:
-        summary = execute(sr, out)
-        m = {"key": sr.key, "spec": sr.spec, "meta": asdict(sr.model) if sr.model else {},
+        summary = execute(subrun, out)
+        m = {"key": subrun.key, "spec": subrun.spec, "meta": asdict(subrun.model) if subrun.model else {},
              "elapsed_s": time.monotonic() - t, "summary": summary}
-        atomic_write_json(marker_path(out, sr), _jsonable(m))
+        atomic_write_json(marker_path(out, subrun), _jsonable(m))
     except BaseException as e:
         if is_disk_full(e) and not isinstance(e, DiskFullError):
             raise DiskFullError(
-                f"disk full while running sub-run {sr.key} in {out}: free space on that disk and run the "
-                f"same command again (finished sub-runs are kept and reused, {sr.key} resumes)"
+                f"disk full while running sub-run {subrun.key} in {out}: free space on that disk and run the "
+                f"same command again (finished sub-runs are kept and reused, {subrun.key} resumes)"
             ) from e
         raise
     return m
@@ -296,15 +296,15 @@ def hms(s: float) -> str:
     return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}"
 
 
-def eta_class(sr: SubRun) -> str:
+def eta_class(subrun: SubRun) -> str:
     """Sub-runs whose measured times predict each other: warm starts and the frozen-prefix pass apart."""
-    if sr.kind == "train" and sr.model is not None and sr.model.method == "warm":
+    if subrun.kind == "train" and subrun.model is not None and subrun.model.method == "warm":
         return "train-warm"
-    if sr.kind == "data" and "prefix_of" in sr.spec:
+    if subrun.kind == "data" and "prefix_of" in subrun.spec:
         return "data-prefix"
-    if sr.kind == "score" and sr.model == PRETRAINED:
+    if subrun.kind == "score" and subrun.model == PRETRAINED:
         return "score-pretrained"
-    return sr.kind
+    return subrun.kind
 
 
 @dataclass
@@ -321,12 +321,12 @@ class Progress:
     running: dict[str, float] = field(default_factory=dict)  # key -> start
     finished: set[str] = field(default_factory=set)
 
-    def record(self, sr: SubRun, elapsed: float | None) -> None:
-        """``sr`` is done; ``elapsed`` (also of one done in an earlier invocation) times its class."""
-        self.finished.add(sr.key)
-        self.running.pop(sr.key, None)
+    def record(self, subrun: SubRun, elapsed: float | None) -> None:
+        """``subrun`` is done; ``elapsed`` (also of one done in an earlier invocation) times its class."""
+        self.finished.add(subrun.key)
+        self.running.pop(subrun.key, None)
         if elapsed:
-            self.measured.setdefault(eta_class(sr), []).append(elapsed)
+            self.measured.setdefault(eta_class(subrun), []).append(elapsed)
 
     def eta(self) -> tuple[float, list[str]]:
         """(seconds, the classes not timed yet whose sub-runs are not counted)."""
@@ -341,9 +341,9 @@ class Progress:
             total += max(0.0, sum(times) / len(times) - (now - self.running.get(s.key, now)))
         return total / max(1, self.parallel), sorted(set(unknown))
 
-    def say(self, i: int, sr: SubRun, what: str) -> None:
+    def say(self, i: int, subrun: SubRun, what: str) -> None:
         if what == "started":
-            self.running[sr.key] = time.monotonic()
+            self.running[subrun.key] = time.monotonic()
         eta, unknown = self.eta()
         if not unknown:
             est = f"ETA {hms(eta)}"
@@ -351,7 +351,7 @@ class Progress:
             est = f"ETA > {hms(eta)}, " if eta > 0 else "ETA: "
             est += f"no {', '.join(unknown)} sub-run timed yet"
         n = len(self.subruns)
-        self.print(f"[{i:>{len(str(n))}}/{n}] {sr.kind} {sr.name}: {what} "
+        self.print(f"[{i:>{len(str(n))}}/{n}] {subrun.kind} {subrun.name}: {what} "
                    f"(elapsed {hms(time.monotonic() - self.t0)}, {est})")
 
     def print(self, msg: str) -> None:
@@ -387,19 +387,19 @@ def run_sweep(subruns: list[SubRun], out: Path, stages: Stages, parallel: int = 
     prog = progress or Progress(subruns, parallel)
     markers: dict[str, dict] = {}
     pending: list[tuple[int, SubRun]] = []
-    for i, sr in enumerate(subruns, 1):
-        m = read_marker(out, sr)
+    for i, subrun in enumerate(subruns, 1):
+        m = read_marker(out, subrun)
         if m is None:
-            pending.append((i, sr))
+            pending.append((i, subrun))
             continue
-        markers[sr.key] = {**m, "ran": False}
-        prog.record(sr, m.get("elapsed_s"))
-        prog.say(i, sr, "done earlier, reused")
-    planned = {sr.key for sr in subruns}
-    for _, sr in pending:
-        missing = [d for d in sr.deps if d not in planned]
+        markers[subrun.key] = {**m, "ran": False}
+        prog.record(subrun, m.get("elapsed_s"))
+        prog.say(i, subrun, "done earlier, reused")
+    planned = {subrun.key for subrun in subruns}
+    for _, subrun in pending:
+        missing = [d for d in subrun.deps if d not in planned]
         if missing:
-            raise CofineError(f"sub-run {sr.key} needs {', '.join(missing)}, which the plan does not hold")
+            raise CofineError(f"sub-run {subrun.key} needs {', '.join(missing)}, which the plan does not hold")
     if pending:
         with _executor(parallel, stages) as pool:  # an exception inside terminates the workers
             error = _schedule(pool, pending, out, stages, parallel, prog, markers)
@@ -418,7 +418,7 @@ def _schedule(pool, pending: list, out: Path, stages: Stages, parallel: int, pro
     error: BaseException | None = None
     try:
         while pending or running:
-            ready = next(((i, sr) for i, sr in pending if all(d in markers for d in sr.deps)), None)
+            ready = next(((i, subrun) for i, subrun in pending if all(d in markers for d in subrun.deps)), None)
             if error is None and ready is not None and len(running) < parallel:
                 pending.remove(ready)
                 prog.say(*ready, "started")
@@ -431,19 +431,19 @@ def _schedule(pool, pending: list, out: Path, stages: Stages, parallel: int, pro
                 exc = fut.exception()
                 if isinstance(exc, BrokenProcessPool):
                     raise exc  # ``fut`` stays in ``running``: it is named below
-                i, sr = running.pop(fut)
+                i, subrun = running.pop(fut)
                 if exc is None:
-                    _finished(fut.result(), i, sr, prog, markers)
+                    _finished(fut.result(), i, subrun, prog, markers)
                 else:
-                    prog.say(i, sr, f"failed: {exc}")
+                    prog.say(i, subrun, f"failed: {exc}")
                     error = error or exc
     except BrokenProcessPool:
         lost = []
-        for fut, (i, sr) in running.items():  # record what had finished well before the pool broke
+        for fut, (i, subrun) in running.items():  # record what had finished well before the pool broke
             if fut.done() and not fut.cancelled() and fut.exception() is None:
-                _finished(fut.result(), i, sr, prog, markers)
+                _finished(fut.result(), i, subrun, prog, markers)
             else:
-                lost.append(sr.key)
+                lost.append(subrun.key)
         raise CofineError(
             f"a worker process died while running {', '.join(lost) or 'a sub-run'} (killed or out of memory?); "
             "run the same command again to resume (finished sub-runs are kept), with runtime.parallel=1 if "
@@ -451,15 +451,15 @@ def _schedule(pool, pending: list, out: Path, stages: Stages, parallel: int, pro
         ) from None
     if error is None and pending:
         error = CofineError(
-            f"sub-runs {', '.join(sr.key for _, sr in pending)} wait on each other (a cycle in the plan's deps)"
+            f"sub-runs {', '.join(subrun.key for _, subrun in pending)} wait on each other (a cycle in the plan's deps)"
         )
     return error
 
 
-def _finished(m: dict, i: int, sr: SubRun, prog: Progress, markers: dict) -> None:
-    markers[sr.key] = {**m, "ran": True}
-    prog.record(sr, m["elapsed_s"])
-    prog.say(i, sr, f"finished in {hms(m['elapsed_s'])}")
+def _finished(m: dict, i: int, subrun: SubRun, prog: Progress, markers: dict) -> None:
+    markers[subrun.key] = {**m, "ran": True}
+    prog.record(subrun, m["elapsed_s"])
+    prog.say(i, subrun, f"finished in {hms(m['elapsed_s'])}")
 
 
 @contextlib.contextmanager

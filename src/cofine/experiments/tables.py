@@ -45,14 +45,14 @@ def fmt_value(x: float | None, kind: str) -> str:
     return f"{100.0 * x:.1f}%" if kind == "pct" else f"{x:.3f}"
 
 
-def fmt_spread(st: Stats, kind: str) -> str:
+def fmt_spread(stat: Stats, kind: str) -> str:
     """`` ± s`` (std; percentage points for rates) or `` [lo–hi]`` (minmax); empty for a single seed."""
-    if st.n <= 1:
+    if stat.n <= 1:
         return ""
     scale, nd = (100.0, 1) if kind == "pct" else (1.0, 3)
-    if st.spread == "minmax":
-        return f" [{scale * st.min:.{nd}f}–{scale * st.max:.{nd}f}]"
-    return f" ± {scale * st.std:.{nd}f}"
+    if stat.spread == "minmax":
+        return f" [{scale * stat.min:.{nd}f}–{scale * stat.max:.{nd}f}]"
+    return f" ± {scale * stat.std:.{nd}f}"
 
 
 def fmt_rel(rel: float | None) -> str:
@@ -64,11 +64,11 @@ def fmt_rel(rel: float | None) -> str:
     return f" ({rel:+.2f}%)"
 
 
-def fmt_cell(st: Stats, kind: str, rel: float | None, better: int, show_rel: bool) -> str:
-    val = fmt_value(st.mean, kind)
+def fmt_cell(stat: Stats, kind: str, rel: float | None, better: int, show_rel: bool) -> str:
+    val = fmt_value(stat.mean, kind)
     if show_rel and rel is not None and rel * better > 0:
         val = f"**{val}**"
-    return val + fmt_spread(st, kind) + (fmt_rel(rel) if show_rel else "")
+    return val + fmt_spread(stat, kind) + (fmt_rel(rel) if show_rel else "")
 
 
 def markdown(headers: Sequence[str], body: Sequence[Sequence[str]], left: int = 1) -> str:

@@ -35,8 +35,8 @@ def _mean(row: Row, metric: str) -> float:
 
 
 def _seed_range(row: Row, metric: str = "set_size") -> str:
-    st = row.stats[metric]
-    return f"{st.min:.3f}–{st.max:.3f}" if row.n_seeds > 1 else f"{st.mean:.3f} (one seed)"
+    stat = row.stats[metric]
+    return f"{stat.min:.3f}–{stat.max:.3f}" if row.n_seeds > 1 else f"{stat.mean:.3f} (one seed)"
 
 
 def _span(values: list[float]) -> str:
