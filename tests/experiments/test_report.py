@@ -236,3 +236,17 @@ def test_comparison_with_the_paper_files_each_finding_by_the_runs_numbers():
     assert "coverage came out below the 95.0 % target: 90.0 % (UA, 4.6 s.e. below)" in text and "n = 400 validation" in text
     assert "(UA's at 100; CoFine's at 100 of the 100 validation steps" in why
     assert "“go forward”, the expert's action at 57.0 % of them" in why
+
+
+def test_the_help_rate_sentence_says_whether_the_paired_interval_decides_it():
+    from cofine.experiments.verdict import compare_with_paper
+
+    res = _results()
+    assert "interval" not in " ".join(compare_with_paper(res)[0])  # no differences: the point estimates only
+    ci = {"diff": -0.1, "lo": -0.25, "hi": 0.05, "level": 0.95, "n_boot": 1000, "metric": "help_rate"}
+    res["tables"]["table1"]["differences"] = {"a": "ua", "b": "cofine-l0.1", "seeds": 1, "ci": {"help_rate": ci}}
+    agree = " ".join(compare_with_paper(res)[0])
+    assert "paired 95% interval of the difference [-25.0, +5.0] points includes 0, so this run does not decide it" in agree
+    ci.update(hi=-0.02)
+    agree = " ".join(compare_with_paper(res)[0])
+    assert "[-25.0, -2.0] points excludes 0" in agree and "does not decide" not in agree

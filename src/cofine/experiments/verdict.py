@@ -115,7 +115,7 @@ def _ui_check(t1: dict[Group, Row], main: Group) -> tuple[list[str], list[str]]:
     return ([f"UI is the worst fine-tuned method: {s}"], []) if worst else ([], [f"UI is not the worst: {s}"])
 
 
-def _help_checks(t1: dict[Group, Row], main: Group) -> tuple[list[str], list[str]]:
+def _help_checks(t1: dict[Group, Row], main: Group, differences: dict | None) -> tuple[list[str], list[str]]:
     if UA not in t1 or main not in t1:
         return [], []
     ua, ours = t1[UA], t1[main]
@@ -135,6 +135,11 @@ def _help_checks(t1: dict[Group, Row], main: Group) -> tuple[list[str], list[str
         ]
     rel = (ours.rel or {}).get("help_rate")
     s = f"CoFine's help rate {_rate(_mean(ours, 'help_rate'))} against UA's {_rate(_mean(ua, 'help_rate'))}, {_pct(rel)} ({paper})"
+    ci = (differences or {}).get("ci", {}).get("help_rate")
+    if ci is not None:  # Table 1's paired bootstrap interval decides whether the difference is shown
+        shown = not ci["lo"] <= 0 <= ci["hi"]
+        s += (f"; paired {ci['level']:.0%} interval of the difference [{100 * ci['lo']:+.1f}, {100 * ci['hi']:+.1f}] "
+              f"points {'excludes' if shown else 'includes'} 0" + ("" if shown else ", so this run does not decide it"))
     return ([f"CoFine asks for help less often: {s}"], []) if rel is not None and rel < 0 else ([], [f"CoFine does not ask less: {s}"])
 
 
@@ -195,7 +200,7 @@ def compare_with_paper(results: dict, analysis: Analysis | None = None) -> tuple
     agree, differ = _set_size_checks(res.tables, main, len(cfg["methods"]["seeds"]) > 1)
     for a, d in (
         _ui_check(t1, main),
-        _help_checks(t1, main),
+        _help_checks(t1, main, res.tables["table1"].differences),
         _coverage_checks(t1, main, target, cfg["data"]["n_val"]),
     ):
         agree, differ = agree + a, differ + d
