@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+from cofine.conformal.bootstrap import DifferenceCI
 from cofine.experiments.analysis import Row, Stats, Table
 
 Column = tuple[str, str, str, int]  # key, header, kind (size | pct), better direction (-1 lower, +1 higher)
@@ -145,7 +146,7 @@ def differences_line(d: dict) -> str:
         c = d["ci"].get(key)
         if c is None:
             continue
-        sign = "" if c["lo"] <= 0 <= c["hi"] else " (excludes 0)"
+        sign = " (excludes 0)" if DifferenceCI(**c).excludes_zero() else ""
         parts.append(f"{label} {c['diff'] * scale:+.3f}{unit} [{c['lo'] * scale:+.3f}, {c['hi'] * scale:+.3f}]{sign}")
     level = next(iter(d["ci"].values()))
     return (

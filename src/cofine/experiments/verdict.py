@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 
 from cofine.actions import ACTIONS
+from cofine.conformal.bootstrap import DifferenceCI
 from cofine.experiments.analysis import Analysis, Row, Table
 from cofine.experiments.paper_reference import PAPER_REL, PAPER_TABLE1_VALUES
 from cofine.experiments.sweep import Group
@@ -137,7 +138,7 @@ def _help_checks(t1: dict[Group, Row], main: Group, differences: dict | None) ->
     s = f"CoFine's help rate {_rate(_mean(ours, 'help_rate'))} against UA's {_rate(_mean(ua, 'help_rate'))}, {_pct(rel)} ({paper})"
     ci = (differences or {}).get("ci", {}).get("help_rate")
     if ci is not None:  # Table 1's paired bootstrap interval decides whether the difference is shown
-        shown = not ci["lo"] <= 0 <= ci["hi"]
+        shown = DifferenceCI(**ci).excludes_zero()
         s += (f"; paired {ci['level']:.0%} interval of the difference [{100 * ci['lo']:+.1f}, {100 * ci['hi']:+.1f}] "
               f"points {'excludes' if shown else 'includes'} 0" + ("" if shown else ", so this run does not decide it"))
     return ([f"CoFine asks for help less often: {s}"], []) if rel is not None and rel < 0 else ([], [f"CoFine does not ask less: {s}"])
