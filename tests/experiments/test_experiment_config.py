@@ -133,3 +133,27 @@ def test_bad_family_or_missing_model_fails_before_the_run_folder_is_claimed(tmp_
     assert main(["experiment", "smoke", "--out", str(out), f"model={tmp_path / 'nosuch'}"]) == 2
     assert "does not exist; pass an existing folder" in capsys.readouterr().err
     assert not out.exists()  # nothing claimed: the fixed command may use the same --out
+
+
+def test_plan_costs_row_follows_the_dtype_auto_resolves_to(monkeypatch, capsys):
+    import cofine.scoring.device as device
+    from cofine.experiments.sweep import A_PRIORI_COSTS, a_priori_row
+
+    monkeypatch.setattr(device.torch.cuda, "is_available", lambda: False)
+    cfg = load_experiment_config("quick")
+    monkeypatch.setattr(device, "cpu_supports_bf16", lambda: True)
+    assert a_priori_row(cfg) == "cpu-bf16"
+    assert a_priori_row(load_experiment_config("quick", ["dtype=fp32"])) == "cpu-fp32"
+    monkeypatch.setattr(device, "cpu_supports_bf16", lambda: False)
+    assert a_priori_row(cfg) == "cpu-fp32"
+    assert a_priori_row(load_experiment_config("smoke")) == "tiny"
+    assert set(A_PRIORI_COSTS) == {"cpu-bf16", "cpu-fp32", "cuda", "tiny"}
+    # the same plan costs more where the CPU computes in fp32, and the total names the row it used
+    totals = {}
+    for bf16 in (True, False):
+        monkeypatch.setattr(device, "cpu_supports_bf16", lambda bf16=bf16: bf16)
+        assert main(["experiment", "quick", "--plan"]) == 0
+        last = capsys.readouterr().out.strip().splitlines()[-1]
+        assert f"A_PRIORI_COSTS['{'cpu-bf16' if bf16 else 'cpu-fp32'}']" in last
+        totals[bf16] = int(last.split("~")[1].split(" min")[0])
+    assert totals[False] > 2 * totals[True]

@@ -193,13 +193,17 @@ def plan_subruns(cfg: ExperimentConfig, model: str | None) -> list[SubRun]:
 # ----------------------------------------------------------------- the a-priori figure of --plan
 
 STEPS_PER_SCENARIO = 8.5  # rough mean horizon of D
-# Rough seconds per unit for one of two sub-runs at a time (one thread each), from `cofine experiment
-# quick` on the 2-core AMX CPU with the embedded 270M (2026-12-15, docs/experiments.md): one focus prompt
-# through every layer (pre-trained scoring 0.145 s, frozen prefix 0.109 s) / through the top 4 layers over
-# cached activations (0.038 s), one training example with all-layer LoRA (~0.5 s, 2 ex/s) / top 4 layers
-# (0.2 s, 4.4-5.3 ex/s), one generated scenario. Only `--plan` uses them.
+# Rough seconds per unit for one of two sub-runs at a time (one thread each) with the embedded 270M: one
+# focus prompt through every layer / through the top 4 layers over cached activations, one training
+# example with all-layer LoRA / top-4-layer LoRA, one generated scenario. Only `--plan` uses them.
+# cpu-bf16: `cofine experiment quick` on the 2-core AMX CPU (2026-12-15, docs/experiments.md): pre-trained
+#   scoring 0.145 s and frozen prefix 0.109 s per prompt, top 4 layers 0.038 s, 4.4-5.3 ex/s (top 4), ~2 ex/s.
+# cpu-fp32: the GoTo + PickUp 3-seed run on the 2-core VM without bf16 (2026-12-17, docs/training.md):
+#   frozen prefix 0.674 s and pre-trained scoring 0.788 s per prompt, δ on 178 prompts 29.4 s (0.165 s),
+#   2.05-2.16 ex/s (top 4); all-layer LoRA 4.68x slower than top 4 (bench_training.py, same run).
 A_PRIORI_COSTS = {
-    "cpu": {"prompt": 0.13, "prompt_top": 0.04, "example": 0.5, "example_top": 0.2, "scenario": 0.005},
+    "cpu-bf16": {"prompt": 0.13, "prompt_top": 0.04, "example": 0.5, "example_top": 0.2, "scenario": 0.005},
+    "cpu-fp32": {"prompt": 0.73, "prompt_top": 0.165, "example": 2.2, "example_top": 0.48, "scenario": 0.005},
     "cuda": {"prompt": 0.01, "prompt_top": 0.005, "example": 0.04, "example_top": 0.02, "scenario": 0.005},
     "tiny": {"prompt": 0.004, "prompt_top": 0.004, "example": 0.0125, "example_top": 0.0125, "scenario": 0.005},
 }
@@ -222,25 +226,32 @@ def a_priori_seconds(subrun: SubRun, cfg: ExperimentConfig, costs: dict[str, flo
     return examples * costs["example_top" if top else "example"] + (recal + 1) * STEPS_PER_SCENARIO * n_cal * prompt
 
 
-def a_priori_costs(cfg: ExperimentConfig) -> dict[str, float]:
-    """The row of :data:`A_PRIORI_COSTS` for this config's model and machine."""
+def a_priori_row(cfg: ExperimentConfig) -> str:
+    """The row of :data:`A_PRIORI_COSTS` for this config's model and machine: the device, and on a CPU
+    the dtype that ``auto`` resolves to (native bf16 or fp32: 2.5-3x apart in our measurements)."""
     from cofine.scoring import is_tiny_model
 
     if is_tiny_model(cfg.model):
-        return A_PRIORI_COSTS["tiny"]
+        return "tiny"
     import torch
 
-    return A_PRIORI_COSTS["cuda" if torch.cuda.is_available() else "cpu"]
+    from cofine.scoring.device import resolve_device, resolve_dtype
+
+    device = resolve_device(cfg.runtime.device)
+    if device.type == "cuda":
+        return "cuda"
+    return "cpu-bf16" if resolve_dtype(cfg.dtype, device) == torch.bfloat16 else "cpu-fp32"
 
 
 def plan_lines(subruns: list[SubRun], cfg: ExperimentConfig, stages: Stages, out: Path) -> list[str]:
     """``--plan``: every sub-run with its a-priori minutes and a rough total for ``runtime.parallel``."""
-    costs = a_priori_costs(cfg)
-    secs = [a_priori_seconds(subrun, cfg, costs, lambda spec: stages.train_examples(spec, out)) for subrun in subruns]
+    row = a_priori_row(cfg)
+    secs = [a_priori_seconds(subrun, cfg, A_PRIORI_COSTS[row], lambda spec: stages.train_examples(spec, out))
+            for subrun in subruns]
     lines = [f"{i:>3}. {subrun.key:<28} ~{s / 60:6.1f} min" for i, (subrun, s) in enumerate(zip(subruns, secs, strict=True), 1)]
     p = cfg.runtime.parallel
     at_once = f", {p} sub-runs at a time" if p > 1 else ""
-    lines.append(f"total ~{math.ceil(sum(secs) / p / 60)} min (a-priori estimate from A_PRIORI_COSTS{at_once}; "
+    lines.append(f"total ~{math.ceil(sum(secs) / p / 60)} min (a-priori estimate from A_PRIORI_COSTS['{row}']{at_once}; "
                  "the sweep's own ETA is measured)")
     return lines
 
