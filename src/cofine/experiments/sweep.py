@@ -197,7 +197,7 @@ STEPS_PER_SCENARIO = 8.5  # rough mean horizon of D
 # focus prompt through every layer / through the top 4 layers over cached activations, one training
 # example with all-layer LoRA / top-4-layer LoRA, one generated scenario. Only `--plan` uses them.
 # cpu-bf16: `cofine experiment quick` on the 2-core AMX CPU (2026-12-15, docs/experiments.md): pre-trained
-#   scoring 0.145 s and frozen prefix 0.109 s per prompt, top 4 layers 0.038 s, 4.4-5.3 ex/s (top 4), ~2 ex/s.
+#   scoring 0.145 s and frozen prefix 0.109 s per prompt, top 4 layers 0.038 s, 4.4-5.3 ex/s (top 4), ~2 ex/s (all layers).
 # cpu-fp32: the GoTo + PickUp 3-seed run on the 2-core VM without bf16 (2026-12-17, docs/training.md):
 #   frozen prefix 0.674 s and pre-trained scoring 0.788 s per prompt, δ on 178 prompts 29.4 s (0.165 s),
 #   2.05-2.16 ex/s (top 4); all-layer LoRA 4.68x slower than top 4 (bench_training.py, same run).
@@ -228,7 +228,7 @@ def a_priori_seconds(subrun: SubRun, cfg: ExperimentConfig, costs: dict[str, flo
 
 def a_priori_row(cfg: ExperimentConfig) -> str:
     """The row of :data:`A_PRIORI_COSTS` for this config's model and machine: the device, and on a CPU
-    the dtype that ``auto`` resolves to (native bf16 or fp32: 2.5-3x apart in our measurements)."""
+    the dtype that ``auto`` resolves to (native bf16 or fp32: 2-6x apart in our measurements)."""
     from cofine.scoring import is_tiny_model
 
     if is_tiny_model(cfg.model):
