@@ -58,3 +58,15 @@ def test_unpaired_seed_counts_and_unknown_metrics_are_refused(data):
         paired_difference_ci(weak, strong[:1], cal, val, 0.1)
     with pytest.raises(CofineError, match="unknown metrics"):
         paired_difference_ci(weak, strong, cal, val, 0.1, metrics=["accuracy"])
+
+
+def test_resampling_one_source_alone_gives_a_narrower_interval_and_nothing_gives_the_point(data):
+    cal, val, weak, strong = data
+    full = paired_difference_ci(weak, strong, cal, val, 0.1, n_boot=200, seed=1)["set_size"]
+    none = paired_difference_ci(weak, strong, cal, val, 0.1, n_boot=20, seed=1, resample=())["set_size"]
+    assert none.lo == none.hi == none.diff == full.diff  # nothing drawn: every replicate is the data as drawn
+    for src in ("seeds", "cal", "val"):
+        one = paired_difference_ci(weak, strong, cal, val, 0.1, n_boot=200, seed=1, resample=(src,))["set_size"]
+        assert one.diff == full.diff and one.hi - one.lo <= full.hi - full.lo
+    with pytest.raises(CofineError, match="resample.*seeds, cal, val"):
+        paired_difference_ci(weak, strong, cal, val, 0.1, n_boot=5, resample=("scenarios",))

@@ -28,6 +28,9 @@ from cofine.errors import CofineError
 DIFF_METRICS = ("set_size", "help_rate", "verification_rate", "coverage")
 
 
+RESAMPLED = ("seeds", "cal", "val")  # the sources of variation the bootstrap draws with replacement
+
+
 @dataclass(frozen=True)
 class ModelScores:
     """One model's scores: calibration and validation, (H_i, 6) per scenario, same scenarios for every model."""
@@ -110,12 +113,17 @@ def paired_difference_ci(
     n_boot: int = 1000,
     level: float = 0.95,
     seed: int = 0,
+    resample: Sequence[str] = RESAMPLED,
 ) -> dict[str, DifferenceCI]:
     """CI of mean_seeds(B) − mean_seeds(A) for each metric at 1 − α (see the module docstring).
 
     ``a`` and ``b`` hold one ModelScores per seed (seed s of A is paired with seed s of B); every model
     is scored on the same calibration and validation scenarios with the given expert actions.
+    ``resample`` names the sources drawn with replacement (the others stay as drawn): one source alone
+    shows how much of the interval's width it accounts for.
     """
+    if not set(resample) <= set(RESAMPLED):
+        raise CofineError(f"resample {list(resample)}: choose from {', '.join(RESAMPLED)}")
     if not a or len(a) != len(b):
         raise CofineError(f"paired bootstrap needs the same number (>= 1) of seeds for both methods, got {len(a)} and {len(b)}")
     unknown = [m for m in metrics if m not in DIFF_METRICS]
@@ -140,11 +148,9 @@ def paired_difference_ci(
     rng = np.random.default_rng(seed)
     draws = {m: np.empty(n_boot) for m in metrics}
     for i in range(n_boot):
-        d = diff(
-            np.bincount(rng.integers(0, n_seed, n_seed), minlength=n_seed),
-            np.bincount(rng.integers(0, n_cal, n_cal), minlength=n_cal),
-            np.bincount(rng.integers(0, n_val, n_val), minlength=n_val).astype(float),
-        )
+        counts = [np.bincount(rng.integers(0, n, n), minlength=n) if src in resample else np.ones(n, int)
+                  for src, n in zip(RESAMPLED, (n_seed, n_cal, n_val), strict=True)]  # one draw each, in order
+        d = diff(counts[0], counts[1], counts[2].astype(float))
         for m in metrics:
             draws[m][i] = d[m]
     q = (1 - level) / 2

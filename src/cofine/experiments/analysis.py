@@ -26,6 +26,7 @@ from cofine.conformal import (
     sweep_alphas,
     true_action_scores,
 )
+from cofine.conformal.bootstrap import RESAMPLED
 from cofine.experiments.sweep import Group, Model
 from cofine.io import iter_jsonl
 from cofine.scores_file import as_arrays, read_scores
@@ -242,7 +243,8 @@ def build_tables(group_results: dict[Group, GroupResult], coverage: float, table
 
 
 def paired_differences(
-    score_dirs_a: Sequence[Path], score_dirs_b: Sequence[Path], coverage: float, n_boot: int = 1000, seed: int = 0
+    score_dirs_a: Sequence[Path], score_dirs_b: Sequence[Path], coverage: float, n_boot: int = 1000, seed: int = 0,
+    resample: Sequence[str] = RESAMPLED,
 ) -> dict[str, dict]:
     """B − A of Table 1's metrics at 1−α = ``coverage`` with a paired 95 % bootstrap interval over seeds,
     calibration and validation scenarios (``cofine.conformal.bootstrap``); seed s of A pairs with seed s of B."""
@@ -257,7 +259,8 @@ def paired_differences(
     b = [load(d) for d in score_dirs_b]
     cal_a, val_a = a[0][1], a[0][2]
     ci = paired_difference_ci(
-        [m for m, _, _ in a], [m for m, _, _ in b], cal_a, val_a, round(1.0 - coverage, 10), n_boot=n_boot, seed=seed
+        [m for m, _, _ in a], [m for m, _, _ in b], cal_a, val_a, round(1.0 - coverage, 10), n_boot=n_boot, seed=seed,
+        resample=resample,
     )
     return {k: v.to_dict() for k, v in ci.items()}
 
