@@ -26,7 +26,7 @@ from cofine.conformal import (
     sweep_alphas,
     true_action_scores,
 )
-from cofine.conformal.bootstrap import RESAMPLED
+from cofine.conformal.bootstrap import RESAMPLED, ModelScores, paired_difference_ci
 from cofine.experiments.sweep import Group, Model
 from cofine.io import iter_jsonl
 from cofine.scores_file import as_arrays, read_scores
@@ -248,8 +248,6 @@ def paired_differences(
 ) -> dict[str, dict]:
     """B − A of Table 1's metrics at 1−α = ``coverage`` with a paired 95 % bootstrap interval over seeds,
     calibration and validation scenarios (``cofine.conformal.bootstrap``); seed s of A pairs with seed s of B."""
-    from cofine.conformal.bootstrap import ModelScores, paired_difference_ci
-
     def load(d: Path) -> tuple[ModelScores, list[np.ndarray], list[np.ndarray]]:
         _, cal_p, cal_a, _ = _arrays(d / "cal.jsonl")
         _, val_p, val_a, _ = _arrays(d / "val.jsonl")
