@@ -34,18 +34,19 @@ RECIPES: dict[str, tuple[str, list[str]]] = {
 }
 
 
-def generate(out: Path, n_train: int, n_cal: int, seed: int) -> dict[str, Path]:
+def data_paths(out: Path, n_train: int, n_cal: int, seed: int) -> dict[str, Path]:
+    return {split: out / "data" / f"{split}-{n}-s{seed}.jsonl" for split, n in (("train", n_train), ("cal", n_cal))}
+
+
+def generate(paths: dict[str, Path], n_train: int, n_cal: int, seed: int) -> None:
+    """Write the M_train / M_cal scenarios of ``paths`` that are not on disk yet."""
     from cofine.envs import generate_dataset
     from cofine.io import write_jsonl
 
-    paths = {}
     for split, n in (("train", n_train), ("cal", n_cal)):
-        path = out / "data" / f"{split}-{n}-s{seed}.jsonl"
-        if not path.is_file():
+        if not paths[split].is_file():
             recs, _ = generate_dataset("babyai", split, n, seed=seed, workers=1, progress=False)
-            write_jsonl(path, recs)
-        paths[split] = path
-    return paths
+            write_jsonl(paths[split], recs)
 
 
 def recipe_config(style: str, overrides: list[str], args, data: dict[str, Path], out: Path):
@@ -154,14 +155,15 @@ def main() -> None:
         if not name or not eq:
             p.error(f"--recipe {spec!r}: write NAME='key=value ...', e.g. --recipe mine='lora.r=8'")
         recipes[name] = ("compact", shlex.split(text))
-    args.out.mkdir(parents=True, exist_ok=True)
-    data = generate(args.out, args.n_train, args.n_cal, args.seed)
+    data = data_paths(args.out, args.n_train, args.n_cal, args.seed)
     from cofine.errors import CofineError
 
-    try:  # every recipe's config before the first one trains
+    try:  # every recipe's config before any data is generated or any recipe trains
         configs = {n: recipe_config(style, ovr, args, data, args.out) for n, (style, ovr) in recipes.items()}
     except CofineError as e:
         p.error(str(e))
+    args.out.mkdir(parents=True, exist_ok=True)
+    generate(data, args.n_train, args.n_cal, args.seed)
     base = prior(data["cal"])
     print(f"M_train {args.n_train} / M_cal {args.n_cal} scenarios, {args.epochs} x {args.steps_per_epoch} steps, "
           f"{os.cpu_count()} CPUs, load {os.getloadavg()[0]:.1f}; M_cal prior (majority action) {base:.3f}")

@@ -26,6 +26,8 @@ def _run(script: str, *argv: str) -> subprocess.CompletedProcess:
     ],
 )
 def test_bad_input_is_a_one_line_error(tmp_path, script, argv, message):
-    res = _run(script, *argv, *(["--out", str(tmp_path)] if script == "bench_learning.py" else []))
+    out = tmp_path / "out"
+    res = _run(script, *argv, *(["--out", str(out)] if script == "bench_learning.py" else []))
     assert res.returncode == 2, res.stderr
     assert message in res.stderr and "Traceback" not in res.stderr
+    assert not out.exists()  # nothing generated or written before the error
