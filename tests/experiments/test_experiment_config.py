@@ -77,6 +77,8 @@ def test_cli_reports_errors_on_one_line(capsys):
     assert err.startswith("cofine: error: unknown experiment preset 'nosuchpreset'") and "\n" not in err
     assert main(["experiment", "smoke", "data.bogus=1"]) == 2
     assert "unknown config key 'data.bogus'" in capsys.readouterr().err
+    assert main(["experiment", "smoke", "dtype=fp16", "--plan"]) == 2  # the experiment's own key, not train.*
+    assert "cofine: error: dtype 'fp16' is not one of auto, bf16, fp32; fix dtype in the config" in capsys.readouterr().err
     assert main(["experiment", "smoke", "train.optim.lrr=1", "--plan"]) == 2
     err = capsys.readouterr().err
     assert "train.*: unknown config key 'optim.lrr'" in err and "train.<key>" in err

@@ -153,6 +153,10 @@ def _validate(cfg: ExperimentConfig) -> ExperimentConfig:
         raise CofineError("methods.seeds must be a non-empty list of distinct integers")
     if not m.ua:
         raise CofineError("methods.ua must be true: every table reports relative change against UA")
+    from cofine.training.config import TRAIN_DTYPES
+
+    if cfg.dtype not in (None, *TRAIN_DTYPES):  # every sub-run trains or scores in it
+        raise CofineError(f"dtype {cfg.dtype!r} is not one of {', '.join(TRAIN_DTYPES)}; fix dtype in the config")
     from cofine.prompts import prompt_styles
 
     if cfg.style not in prompt_styles():

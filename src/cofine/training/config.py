@@ -100,6 +100,7 @@ class TrainConfig:
 # paths (the data's identity is its sha256, checked separately in meta.json), so a moved folder resumes
 VOLATILE_KEYS = ("progress", "threads", "model.device", "data.train", "data.cal", "prefix_cache", "init_adapter")
 SCHEDULES = ("constant", "cosine")
+TRAIN_DTYPES = ("auto", "bf16", "fp32")  # fine-tuning weights (fp16 overflows in Gemma)
 
 
 def _normalise(data: dict) -> dict:
@@ -148,7 +149,7 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         raise CofineError("lora.r must be >= 1 and lora.targets must name at least one module")
     if cfg.threads is not None and cfg.threads < 1:
         raise CofineError(f"threads must be >= 1 or null (torch default), got {cfg.threads}")
-    if cfg.model.dtype not in ("auto", "bf16", "fp32"):
-        raise CofineError(f"model.dtype must be auto, bf16 or fp32, got {cfg.model.dtype!r}")
+    if cfg.model.dtype not in TRAIN_DTYPES:
+        raise CofineError(f"model.dtype must be {', '.join(TRAIN_DTYPES)}, got {cfg.model.dtype!r}")
     check_schedule(cfg.curriculum)
     return cfg
