@@ -59,11 +59,30 @@ def _extra_table(group_results: dict[Group, GroupResult], level: str, split: str
 def render_report(results: dict, figures: dict[str, Path], analysis: Analysis | None = None) -> str:
     """The whole REPORT.md text from ``results`` (results.json, see ``pipeline.run_experiment``) and the
     written figures; ``analysis`` is the typed form of ``results`` where the caller has it."""
-    cfg, info, a = results["config"], results["run"], analysis or Analysis.from_json(results)
-    cov = cfg["eval"]["coverage"]
-    level = level_key(cov)
+    a = analysis or Analysis.from_json(results)
+    cfg, t = results["config"], a.tables
+    cov, d = cfg["eval"]["coverage"], cfg["data"]
+    lines = [*_header(cfg, results["run"]), render_table("table1", t["table1"], cov, d["n_val"])]
+    lines += ["For comparison, the paper's Table 1 (published numbers, not computed here):", "", paper_table1(), "",
+              f"_{PAPER_NOTE}_", ""]
+    lines.append(render_table("table2", t["table2"], cov, d["n_val"]))
+    lines.append(render_table("table3", t["table3"], cov, d["n_val"]))
+    if "table4" in t:
+        lines.append(render_table("table4", t["table4"], cov, d["n_ood"]))
+    lines += ["## Against the paper", "", render_comparison(results, a), "## Figures", ""]
+    for fname, caption in FIGURES:
+        if fname in figures:
+            note = _full_sets_note(a.groups) if fname == "alpha_curves.png" else ""
+            lines += [f"**{caption}.**{note}", "", f"![{caption}]({fname})", ""]
+    return "\n".join(lines + _appendices(a, cov, results["run"]))
+
+
+def _header(cfg: dict, info: dict) -> list[str]:
+    """The title and the run's provenance: command, date, machine, model, data, seeds, sub-runs, time."""
     d = cfg["data"]
-    lines = [
+    subset = (f"; **families {', '.join(d['families'])} only**: a subset of the paper's D and D′, so its numbers "
+              "are not comparable with the paper's" if d.get("families") else "")
+    return [
         f"# cofine experiment `{cfg['name']}`",
         "",
         f"- command: `{info['command']}`",
@@ -71,69 +90,40 @@ def render_report(results: dict, figures: dict[str, Path], analysis: Analysis | 
         f"- model: `{info['model_identity']}` (config `model: {cfg['model']}`)"
         + (f" — {info['model_note']}" if info.get("model_note") else ""),
         f"- data: D (babyai) train {d['n_train']} / cal {d['n_cal']} / val {d['n_val']} scenarios, "
-        f"D′ (minicity) val {d['n_ood']}; prompt style `{cfg['style']}`; data seed {d['seed']}"
-        + (f"; **families {', '.join(d['families'])} only**: a subset of the paper's D and D′, so its numbers "
-           "are not comparable with the paper's" if d.get("families") else ""),
+        f"D′ (minicity) val {d['n_ood']}; prompt style `{cfg['style']}`; data seed {d['seed']}{subset}",
         f"- seeds: {cfg['methods']['seeds']}; λ (Ours) = {cfg['methods']['main_lambda']:g}; sub-runs: "
-        f"{info['n_subruns']} ({info['n_reused']} reused); sweep time {info['elapsed_s'] / 60:.1f} min this invocation, "
-        f"{wall_clock(info)[0] / 60:.1f} min over the invocations that ran sub-runs",
+        f"{info['n_subruns']} ({info['n_reused']} reused); sweep time {info['elapsed_s'] / 60:.1f} min this "
+        f"invocation, {wall_clock(info)[0] / 60:.1f} min over the invocations that ran sub-runs",
         "- all numbers are in `results.json`; every model is calibrated on M_cal (Algorithm 1) at each 1−α and "
         "evaluated offline on the expert trajectories of the validation scenarios (§4.1 metrics).",
         "",
     ]
-    t = a.tables
-    lines.append(render_table("table1", t["table1"], cov, d["n_val"]))
-    lines += [
-        "For comparison, the paper's Table 1 (published numbers, not computed here):",
-        "",
-        paper_table1(),
-        "",
-        f"_{PAPER_NOTE}_",
-        "",
-    ]
-    lines.append(render_table("table2", t["table2"], cov, d["n_val"]))
-    lines.append(render_table("table3", t["table3"], cov, d["n_val"]))
+
+
+def _appendices(a: Analysis, cov: float, info: dict) -> list[str]:
+    """Appendix A per family (validation, OOD), B further metrics, C the sub-runs and their times."""
+    level, t = level_key(cov), a.tables
+    lines = ["## Appendix A: per-family breakdown", "",
+             f"Validation (D) at 1−α = {cov:g}, the models of Table 1:", "", _family_table(a.groups, [r.group for r in t["table1"].rows], level, "val"), ""]
     if "table4" in t:
-        lines.append(render_table("table4", t["table4"], cov, d["n_ood"]))
-    lines += ["## Against the paper", "", render_comparison(results, a), "## Figures", ""]
-    group_results = a.groups
-    for fname, caption in FIGURES:
-        if fname in figures:
-            lines += [f"**{caption}.**{_full_sets_note(group_results) if fname == 'alpha_curves.png' else ''}", ""]
-            lines += [f"![{caption}]({fname})", ""]
-    t1_groups = [r.group for r in t["table1"].rows]
-    lines += [
-        "## Appendix A: per-family breakdown",
-        "",
-        f"Validation (D) at 1−α = {cov:g}, the models of Table 1:",
-        "",
-        _family_table(group_results, t1_groups, level, "val"),
-        "",
-    ]
-    if "table4" in t:
-        lines += [
-            f"OOD (D′, minicity) at 1−α = {cov:g}, δ calibrated on D:",
-            "",
-            _family_table(group_results, [r.group for r in t["table4"].rows], level, "ood"),
-            "",
-        ]
-    lines += [
+        lines += [f"OOD (D′, minicity) at 1−α = {cov:g}, δ calibrated on D:", "",
+                  _family_table(a.groups, [r.group for r in t["table4"].rows], level, "ood"), ""]
+    subruns = [[k, f"{v['elapsed_s']:.1f}", "ran" if v["ran"] else "reused"] for k, v in _by_stage(info["subruns"])]
+    return lines + [
         "## Appendix B: further metrics",
         "",
         f"Validation (D) at 1−α = {cov:g}; δ = mean calibrated threshold; empty sets = steps with C(t) = ∅ "
         "(the robot halts; counted as a coverage miss); autonomous success = every set is the singleton {τ(t)}.",
         "",
-        _extra_table(group_results, level, "val"),
+        _extra_table(a.groups, level, "val"),
         "",
         "## Appendix C: sub-runs",
         "",
-        markdown(["Sub-run", "Time (s)", "This invocation"],
-                 [[k, f"{v['elapsed_s']:.1f}", "ran" if v["ran"] else "reused"] for k, v in _by_stage(info["subruns"])]),
+        markdown(["Sub-run", "Time (s)", "This invocation"], subruns),
         "",
         "Resolved config: `config.yaml`; library versions: `versions.json`.",
         "",
     ]
-    return "\n".join(lines)
 
 
 def _by_stage(subruns: dict[str, dict]) -> list[tuple[str, dict]]:
