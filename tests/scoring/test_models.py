@@ -105,6 +105,16 @@ def test_tiny_loads_in_resolved_dtype_and_is_seeded(tiny):
         load_model("tiny:x")
 
 
+def test_tiny_draws_kept_are_bounded_and_a_redraw_is_the_same_model():
+    from cofine.scoring import tiny
+
+    first = build_tiny(100).model.layers[0].mlp.up_proj.weight.clone()
+    for seed in range(101, 101 + tiny.BUILT_MAX + 2):  # more draws than are kept: the oldest are dropped
+        build_tiny(seed)
+    assert len(tiny._BUILT) <= tiny.BUILT_MAX and (100, ()) not in tiny._BUILT
+    assert torch.equal(build_tiny(100).model.layers[0].mlp.up_proj.weight, first)  # drawn again from its seed
+
+
 def test_is_tiny_model_names():
     assert is_tiny_model("tiny") and is_tiny_model("tiny:3") and is_tiny_model("tiny:x")  # seed checked on load
     assert not any(is_tiny_model(n) for n in (None, "", "embedded", "tinyllama", "org/tiny", "./tiny"))

@@ -7,6 +7,7 @@ toy width, and the full 262,144-token vocabulary so the real Gemma 3 tokenizer d
 from __future__ import annotations
 
 import copy
+from collections import OrderedDict
 
 import torch
 
@@ -61,15 +62,20 @@ def tiny_config(**overrides):
     return Gemma3TextConfig(**{**TINY_DEFAULTS, **overrides})
 
 
-_BUILT: dict[tuple, torch.nn.Module] = {}  # (seed, overrides) -> the model as drawn, copied for each caller
+# (seed, overrides) -> the model as drawn, copied for each caller; the most recently used last. Each holds the
+# 262,144 x 64 embedding (67 MB in fp32), so only the last few are kept.
+_BUILT: OrderedDict[tuple, torch.nn.Module] = OrderedDict()
+BUILT_MAX = 4
 
 
 def build_tiny(seed: int = 0, **overrides) -> torch.nn.Module:
     """A fp32 ``Gemma3ForCausalLM`` with weights drawn from ``torch.manual_seed(seed)``: a fresh copy of
     the one this process drew first (drawing the 262,144-row embedding takes about a second; a smoke
-    sweep loads the tiny model 30 times)."""
+    sweep loads the tiny model 30 times). The last :data:`BUILT_MAX` draws are kept."""
     key = (seed, tuple(sorted((k, repr(v)) for k, v in overrides.items())))
-    if key not in _BUILT:
+    if key in _BUILT:
+        _BUILT.move_to_end(key)
+    else:
         from transformers import Gemma3ForCausalLM
 
         cfg = tiny_config(**overrides)
@@ -79,4 +85,6 @@ def build_tiny(seed: int = 0, **overrides) -> torch.nn.Module:
             _BUILT[key] = Gemma3ForCausalLM(cfg).eval()
         finally:
             torch.random.set_rng_state(gen_state)
+        if len(_BUILT) > BUILT_MAX:
+            _BUILT.popitem(last=False)
     return copy.deepcopy(_BUILT[key])
