@@ -159,3 +159,22 @@ def test_plan_costs_row_follows_the_dtype_auto_resolves_to(monkeypatch, capsys):
         assert f"A_PRIORI_COSTS['{'cpu-bf16' if bf16 else 'cpu-fp32'}']" in last
         totals[bf16] = int(last.split("~")[1].split(" min")[0])
     assert totals[False] > 2 * totals[True]
+
+
+def test_plan_counts_the_steps_of_the_scenarios_the_sweep_will_generate():
+    from cofine.envs import generate_dataset
+    from cofine.experiments import plan_subruns
+    from cofine.experiments.stages import PLAN_SAMPLE, RealStages
+
+    def steps(families: str, n_train: int) -> tuple[float, float]:
+        cfg = load_experiment_config("smoke", [f"data.families=[{families}]", f"data.n_train={n_train}"])
+        train = next(s for s in plan_subruns(cfg, "tiny") if s.key == "data/train")
+        records, _ = generate_dataset("babyai", "train", n_train, seed=cfg.data.seed, families=[families],
+                                      workers=1, progress=False)
+        first = records[:PLAN_SAMPLE]  # the sample is the split's own first scenarios
+        return RealStages(cfg).mean_steps(train), sum(len(r["actions"]) for r in first) / len(first)
+
+    got, want = steps("GoTo", PLAN_SAMPLE + 8)
+    assert got == want
+    long, want_long = steps("PickUpThenGoTo", 6)  # fewer scenarios than the sample: all of them
+    assert long == want_long and long > got  # the plan follows the families' horizons

@@ -35,7 +35,10 @@ class FakeStages:
     def worker_init(self) -> None:
         pass
 
-    def train_examples(self, spec: dict, out: Path) -> tuple[int, int]:
+    def mean_steps(self, sr) -> float:
+        return 4.5  # the mean of data()'s horizons 2..7
+
+    def train_examples(self, spec: dict, out: Path, steps: float) -> tuple[int, int]:
         return 16, 2
 
     def machine(self) -> str:

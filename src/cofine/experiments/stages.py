@@ -15,7 +15,7 @@ from typing import Any
 from cofine.config import as_overrides, flatten_dict
 from cofine.errors import CofineError
 from cofine.experiments.config import ExperimentConfig, train_value
-from cofine.experiments.sweep import STEPS_PER_SCENARIO, SubRun
+from cofine.experiments.sweep import SubRun
 from cofine.io import read_json_object, read_jsonl, write_jsonl
 from cofine.scoring.device import machine_description, set_threads, threads_per_process
 
@@ -37,6 +37,7 @@ RESERVED_TRAIN_KEYS = {
     "prefix_cache": "(the experiment's own prefix-cache/ folder)",
     "init_adapter": "warm_start.enabled",
 }
+PLAN_SAMPLE = 32  # scenarios per split whose steps --plan counts (the same first ones the sweep generates)
 PREFIX_DIR = "prefix-cache"  # frozen-prefix activations shared by every sub-run (lora.top_layers)
 
 
@@ -102,12 +103,23 @@ class RealStages:
                 f"experiment key train.*: {e} (set it as train.<key> in the YAML or overrides)"
             ) from None
 
-    def train_examples(self, spec: dict, out: Path) -> tuple[int, int]:
-        """(training examples, δ recalibrations) of a training sub-run, from its resolved TrainConfig."""
+    def mean_steps(self, subrun: SubRun) -> float:
+        """Mean expert steps per scenario of a data sub-run, over its first :data:`PLAN_SAMPLE` scenarios
+        (generation is deterministic, so they are the ones the sweep will generate; about a second)."""
+        from cofine.envs import generate_dataset
+
+        s = subrun.spec
+        records, _ = generate_dataset(s["distribution"], s["split"], min(s["n"], PLAN_SAMPLE), seed=s["seed"],
+                                      families=s["families"], workers=1, horizon_cap=s["horizon_cap"], progress=False)
+        return sum(len(r["actions"]) for r in records) / len(records)
+
+    def train_examples(self, spec: dict, out: Path, steps: float) -> tuple[int, int]:
+        """(training examples, δ recalibrations) of a training sub-run, from its resolved TrainConfig and the
+        training split's ``steps`` per scenario."""
         t = self.train_config(spec, out)
         per_epoch = t.optim.steps_per_epoch
         if per_epoch is None:  # one pass over the phase's pool: ~ one family's pairs + retained ones
-            pairs = self.cfg.data.n_train * STEPS_PER_SCENARIO
+            pairs = self.cfg.data.n_train * steps
             c = t.curriculum
             if c.enabled:
                 pairs = pairs / len(c.families) + sum(c.retain) / len(c.retain)

@@ -121,8 +121,12 @@ class Stages(Protocol):
     def worker_init(self) -> None:
         """Runs first in every worker process (e.g. torch threads)."""
 
-    def train_examples(self, spec: dict, out: Path) -> tuple[int, int]:
-        """(training examples, δ recalibrations) of a training spec, for ``--plan``'s a-priori figure."""
+    def mean_steps(self, subrun: SubRun) -> float:
+        """Mean expert steps (one prompt each) per scenario of a data sub-run, for ``--plan``."""
+
+    def train_examples(self, spec: dict, out: Path, steps: float) -> tuple[int, int]:
+        """(training examples, δ recalibrations) of a training spec whose training split has ``steps``
+        steps per scenario, for ``--plan``'s a-priori figure."""
 
     def machine(self) -> str:
         """This machine in words, for the report."""
@@ -192,7 +196,6 @@ def plan_subruns(cfg: ExperimentConfig, model: str | None) -> list[SubRun]:
 
 # ----------------------------------------------------------------- the a-priori figure of --plan
 
-STEPS_PER_SCENARIO = 8.5  # rough mean horizon of D
 # Rough seconds per unit for one of two sub-runs at a time (one thread each) with the embedded 270M: one
 # focus prompt through every layer / through the top 4 layers over cached activations, one training
 # example with all-layer LoRA / top-4-layer LoRA, one generated scenario. Only `--plan` uses them.
@@ -209,21 +212,22 @@ A_PRIORI_COSTS = {
 }
 
 
-def a_priori_seconds(subrun: SubRun, cfg: ExperimentConfig, costs: dict[str, float],
+def a_priori_seconds(subrun: SubRun, cfg: ExperimentConfig, costs: dict[str, float], steps: dict[str, float],
                      train_examples: Callable[[dict], tuple[int, int]]) -> float:
-    """A rough cost of one sub-run from :data:`A_PRIORI_COSTS` (``--plan`` only; the ETA is measured)."""
+    """A rough cost of one sub-run from :data:`A_PRIORI_COSTS` and ``steps`` (prompts per scenario of each
+    data split, measured by ``Stages.mean_steps``); ``--plan`` only, the sweep's ETA is measured."""
     top = train_value(cfg, "lora.top_layers") is not None
     prompt = costs["prompt_top" if top else "prompt"]
     if subrun.kind == "data":
         if "prefix_of" in subrun.spec:
-            return STEPS_PER_SCENARIO * cfg.data.n_train * costs["prompt"]
+            return steps["train"] * cfg.data.n_train * costs["prompt"]
         return subrun.spec["n"] * costs["scenario"]
     if subrun.kind == "score":
-        n = sum(_data_spec(cfg, s)["n"] for s in subrun.spec["splits"]) * STEPS_PER_SCENARIO
+        n = sum(_data_spec(cfg, s)["n"] * steps[s] for s in subrun.spec["splits"])
         return n * (costs["prompt"] if subrun.model == PRETRAINED else prompt)
     examples, recal = train_examples(subrun.spec)
     n_cal = cfg.data.n_cal_train or cfg.data.n_cal
-    return examples * costs["example_top" if top else "example"] + (recal + 1) * STEPS_PER_SCENARIO * n_cal * prompt
+    return examples * costs["example_top" if top else "example"] + (recal + 1) * steps["cal"] * n_cal * prompt
 
 
 def a_priori_row(cfg: ExperimentConfig) -> str:
@@ -244,10 +248,12 @@ def a_priori_row(cfg: ExperimentConfig) -> str:
 
 
 def plan_lines(subruns: list[SubRun], cfg: ExperimentConfig, stages: Stages, out: Path) -> list[str]:
-    """``--plan``: every sub-run with its a-priori minutes and a rough total for ``runtime.parallel``."""
+    """``--plan``: every sub-run with its a-priori minutes and a rough total for ``runtime.parallel``; the
+    prompts per scenario come from the first scenarios of each split (``Stages.mean_steps``)."""
     row = a_priori_row(cfg)
-    secs = [a_priori_seconds(subrun, cfg, A_PRIORI_COSTS[row], lambda spec: stages.train_examples(spec, out))
-            for subrun in subruns]
+    steps = {sub.name: stages.mean_steps(sub) for sub in subruns if sub.kind == "data" and "distribution" in sub.spec}
+    secs = [a_priori_seconds(subrun, cfg, A_PRIORI_COSTS[row], steps,
+                             lambda spec: stages.train_examples(spec, out, steps["train"])) for subrun in subruns]
     lines = [f"{i:>3}. {subrun.key:<28} ~{s / 60:6.1f} min" for i, (subrun, s) in enumerate(zip(subruns, secs, strict=True), 1)]
     p = cfg.runtime.parallel
     at_once = f", {p} sub-runs at a time" if p > 1 else ""
