@@ -300,6 +300,24 @@ def test_different_config_in_the_same_out_dir_is_refused(tmp_path):
         run_experiment(_cfg(["eval.coverage=0.9"]), out, stages=FakeStages())  # CoFine trains at 1−α
 
 
+def test_more_seeds_or_lambdas_extend_a_run_in_its_own_folder(tmp_path):
+    out = tmp_path / "exp"
+    first = run_experiment(_cfg(FEW), out, stages=FakeStages())
+    fake = FakeStages()
+    more = run_experiment(_cfg([*FEW, "methods.seeds=[0,1,2]"]), out, stages=fake)
+    assert fake.calls == ["train/ua-l0-s2", "score/ua-l0-s2", "train/ui-s2", "score/ui-s2",
+                          "train/cofine-l0.1-s2", "score/cofine-l0.1-s2"]  # only the new seed's models
+    assert more["run"]["n_reused"] == first["run"]["n_subruns"]
+    assert {r["n_seeds"] for r in more["tables"]["table1"]["rows"] if r["group"] != "pretrained"} == {3}
+    fake = FakeStages()
+    lam = run_experiment(_cfg(["methods.cofine_lambdas=[0.1,0.5]"]), out, stages=fake)
+    assert fake.calls == ["train/cofine-l0.5-s0", "score/cofine-l0.5-s0", "train/cofine-l0.5-s1",
+                          "score/cofine-l0.5-s1"]
+    assert [r["label"] for r in lam["tables"]["table3"]["rows"]] == ["UA", "λ=0.5", "λ=0.1"]
+    fake = FakeStages()  # back to the first config: nothing runs, the same tables as the first time
+    assert run_experiment(_cfg(FEW), out, stages=fake)["tables"] == first["tables"] and fake.calls == []
+
+
 def test_non_experiment_folder_is_refused(tmp_path):
     (tmp_path / "x.txt").write_text("mine")
     with pytest.raises(CofineError, match="not empty and holds no cofine experiment"):

@@ -189,18 +189,21 @@ def load_experiment_config(name_or_path: str, overrides: list[str] | None = None
 
 ANALYSIS_ONLY_EVAL_KEYS = ("table2_coverages", "curve_min", "curve_max", "curve_step", "spread")
 """eval.* keys read only when the tables are built from the scores on disk (not by any sub-run)."""
+FREE_SECTIONS = ("runtime", "methods")
+"""Sections that may change between invocations on one run folder: ``runtime`` says how, ``methods`` which
+models (more seeds or λ add sub-runs; each model's sub-runs are checked against their own done-markers)."""
 
 
 def defining_dict(cfg: ExperimentConfig) -> dict:
-    """What a run folder's sub-runs depend on: the resolved config without ``runtime`` and without the
-    analysis-only eval keys (changing those on a finished run just rebuilds the tables and plots)."""
+    """What a run folder's shared sub-runs depend on: the resolved config without :data:`FREE_SECTIONS` and
+    without the analysis-only eval keys (changing those on a finished run just rebuilds the tables and plots)."""
     return strip_non_defining(to_dict(cfg))
 
 
 def strip_non_defining(config: dict) -> dict:
     """``config`` (a resolved config as a dict, e.g. one saved by an older version) less the keys that
-    may change between resumes of one run folder."""
-    d = {k: (dict(v) if isinstance(v, dict) else v) for k, v in config.items() if k != "runtime"}
+    may change between invocations on one run folder."""
+    d = {k: (dict(v) if isinstance(v, dict) else v) for k, v in config.items() if k not in FREE_SECTIONS}
     for k in ANALYSIS_ONLY_EVAL_KEYS:
         d.get("eval", {}).pop(k, None)
     return d
