@@ -129,3 +129,94 @@ def test_top_layers_sweep_shares_one_prefix_cache_and_forks_from_a_warm_start(tm
     assert list(setup.glob("chunk-*.pt"))
     meta = json.loads((out / "runs" / "ua-l0-s0" / "adapter" / "cofine_adapter.json").read_text())
     assert meta["adapted_layers"] == [1]
+
+
+def _grandchildren(pid: int) -> list[int]:
+    """Processes whose parent is a child of ``pid`` (a worker's own processes), from /proc."""
+    from pathlib import Path
+
+    parents = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue  # gone meanwhile
+        parents[int(stat.parent.name)] = int(fields[1])
+    return [p for p, parent in parents.items() if parents.get(parent) == pid]
+
+
+def _stop_when(cmd: list[str], needle: str, how: str, wait_for_grandchildren: bool = False) -> str:
+    """Start ``cmd`` in its own session and stop it as ``how`` says a few seconds after a stderr line holds
+    ``needle`` (or once a worker has processes of its own); returns its stderr. It must exit 130."""
+    import os
+    import signal
+    import subprocess
+    import time
+
+    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            env={**os.environ, "OMP_NUM_THREADS": "1"})
+    seen = []
+    try:
+        for line in proc.stderr:
+            seen.append(line)
+            if needle in line:
+                break
+        else:
+            raise AssertionError(f"the sweep ended before {needle!r}:\n{''.join(seen)}")
+        if wait_for_grandchildren:  # the data sub-run's generation pool is up
+            t0 = time.monotonic()
+            while not _grandchildren(proc.pid):
+                assert time.monotonic() - t0 < 120, "".join(seen)
+                time.sleep(0.2)
+        else:
+            time.sleep(6)  # both workers are inside a sub-run (torch imported, tqdm's lock taken)
+        if how.startswith("SIGTERM"):
+            proc.send_signal(signal.SIGTERM)
+        else:
+            os.killpg(proc.pid, signal.SIGINT)
+        err = "".join(seen) + proc.stderr.read()
+        assert proc.wait(timeout=30) == 130, err
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    for _ in range(40):  # no process of the sweep's session is left (the resource tracker exits last)
+        try:
+            os.killpg(proc.pid, 0)
+        except ProcessLookupError:
+            return err
+        time.sleep(0.25)
+    raise AssertionError(f"processes of the stopped sweep are still running 10 s later:\n{err}")
+
+
+HOW = ["SIGTERM to the main process", "Ctrl-C to the process group"]
+SMALL_SWEEP = ["runtime.parallel=2", "runtime.progress=false", "methods.seeds=[0]", "methods.cofine_lambdas=[0.1]",
+               "methods.ui=false"]
+
+
+@pytest.mark.parametrize("how", HOW)
+def test_stopping_a_parallel_sweep_stops_its_workers_and_the_rerun_reuses_what_finished(tmp_path, how):
+    """Issue 11: `kill PID` or a terminal's Ctrl-C while two workers run sub-runs: exit 130, one
+    'interrupted' line, no traceback (a worker hit while starting up printed one, and so did a race in
+    concurrent.futures), no worker left, nothing that the resource tracker calls leaked (tqdm's lock in a
+    terminated worker was); the same command again reuses every finished sub-run."""
+    import sys
+
+    cmd = [sys.executable, "-m", "cofine.cli.main", "experiment", "smoke", "--out", str(tmp_path / "run"),
+           *SMALL_SWEEP]
+    err = _stop_when(cmd, "train ua-l0-s0: started", how)
+    assert "cofine: interrupted" in err and "Traceback" not in err and "leaked" not in err, err
+    finished = sorted(p.stem for p in (tmp_path / "run" / "done").glob("*.json"))
+    assert "data-train" in finished and not (tmp_path / "run" / "results.json").exists(), finished
+    again = _stop_when(cmd, ": started", how)  # the first sub-run it starts comes after the reused ones
+    assert again.count("done earlier, reused") == len(finished), again
+
+
+def test_stopping_a_sweep_while_a_worker_generates_data_stops_the_generation_pool_too(tmp_path):
+    """A data sub-run in a worker runs its own pool of generation processes: they go with it, quietly (they
+    died on a broken pipe with a traceback each)."""
+    import sys
+
+    cmd = [sys.executable, "-m", "cofine.cli.main", "experiment", "smoke", "--out", str(tmp_path / "run"),
+           "data.n_train=3000", *SMALL_SWEEP]
+    err = _stop_when(cmd, "data train: started", HOW[1], wait_for_grandchildren=True)
+    assert "cofine: interrupted" in err and "Traceback" not in err and "leaked" not in err, err

@@ -492,20 +492,65 @@ def _executor(parallel: int, stages: Stages) -> Iterator[Any]:
 
     ctx = multiprocessing.get_context("spawn")  # fork after torch's thread pools can hang the child
     before = set(multiprocessing.active_children())
-    pool = ProcessPoolExecutor(max_workers=parallel, mp_context=ctx, initializer=stages.worker_init,
-                               max_tasks_per_child=1)
+    pool = ProcessPoolExecutor(max_workers=parallel, mp_context=ctx, initializer=_worker_start,
+                               initargs=(stages,), max_tasks_per_child=1)
     try:
         with _sigterm_as_interrupt():
-            yield pool
+            yield _Workers(pool)
     except BaseException:
         workers = [p for p in multiprocessing.active_children() if p not in before]
-        pool.shutdown(wait=False, cancel_futures=True)
         for p in workers:
             p.terminate()
         for p in workers:
             p.join(timeout=10)
+            if p.is_alive():
+                p.kill()
+                p.join(timeout=5)
+        # only now, so the pool's own thread sees dead workers; shutting down first raced with it (a
+        # TypeError traceback from concurrent.futures when a worker had just exited after its task)
+        pool.shutdown(wait=True, cancel_futures=True)
         raise
     pool.shutdown(wait=True)
+
+
+class _Workers:
+    """The pool, whose workers start with SIGINT blocked: a terminal's Ctrl-C reaches the whole process
+    group, and a worker it hit while still starting up printed a traceback. This process takes the Ctrl-C
+    and terminates the workers (the mask is inherited by every worker the pool starts, also later ones)."""
+
+    def __init__(self, pool: Any) -> None:
+        self.pool = pool
+
+    def submit(self, fn: Callable, *args: Any) -> Future:
+        old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+        try:
+            return self.pool.submit(fn, *args)
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+def _worker_start(stages: Stages) -> None:
+    """First in every worker process, then ``stages.worker_init``:
+
+    - SIGTERM (how the sweep stops its workers) first terminates the worker's own processes (a data
+      sub-run's generation pool, which otherwise died on a broken pipe with a traceback), then exits;
+    - tqdm's lock is a thread lock: its default, a named semaphore, is left behind by a terminated worker
+      and reported as leaked by multiprocessing's resource tracker (workers draw no bars).
+    """
+    from tqdm import tqdm
+
+    signal.signal(signal.SIGTERM, _stop_worker)
+    tqdm.set_lock(threading.RLock())
+    stages.worker_init()
+
+
+def _stop_worker(signum: int, frame: Any) -> None:
+    import multiprocessing
+    import os
+
+    for child in multiprocessing.active_children():
+        child.terminate()
+    os._exit(128 + signum)  # as the default action would, without unwinding into whatever was running
 
 
 @contextlib.contextmanager
