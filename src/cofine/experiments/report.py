@@ -104,11 +104,13 @@ def _appendices(a: Analysis, cov: float, info: dict) -> list[str]:
     """Appendix A per family (validation, OOD), B further metrics, C the sub-runs and their times."""
     level, t = level_key(cov), a.tables
     lines = ["## Appendix A: per-family breakdown", "",
-             f"Validation (D) at 1−α = {cov:g}, the models of Table 1:", "", _family_table(a.groups, [r.group for r in t["table1"].rows], level, "val"), ""]
+             f"Validation (D) at 1−α = {cov:g}, the models of Table 1:", "",
+             _family_table(a.groups, [r.group for r in t["table1"].rows], level, "val"), ""]
     if "table4" in t:
         lines += [f"OOD (D′, minicity) at 1−α = {cov:g}, δ calibrated on D:", "",
                   _family_table(a.groups, [r.group for r in t["table4"].rows], level, "ood"), ""]
-    subruns = [[k, f"{v['elapsed_s']:.1f}", "ran" if v["ran"] else "reused"] for k, v in _by_stage(info["subruns"])]
+    subruns = [[k, f"{v['elapsed_s']:.1f}", "ran" if v["ran"] else "reused"]
+               for k, v in _by_stage(info["subruns"])]
     return lines + [
         "## Appendix B: further metrics",
         "",
