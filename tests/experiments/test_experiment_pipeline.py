@@ -435,25 +435,3 @@ def test_invocation_history_keeps_the_wall_clock_of_the_runs_that_ran_subruns(tm
     run_experiment(_cfg(), out, stages=FakeStages())
     assert "invocations.json lacks the invocation fields; starting a new wall-clock history" in capsys.readouterr().err
 
-
-def test_a_worker_takes_a_thread_lock_for_tqdm_then_runs_the_stages_init(monkeypatch):
-    """tqdm's default lock is a named semaphore: a worker terminated on Ctrl-C/SIGTERM left it behind and
-    the resource tracker printed 'leaked semaphore objects'. Workers draw no bars, so a thread lock serves."""
-    import signal
-    import threading
-
-    from tqdm import tqdm
-
-    from cofine.experiments import sweep
-
-    monkeypatch.setattr(tqdm, "_lock", None, raising=False)  # this process's lock is restored afterwards
-    ran = []
-    stages = FakeStages()
-    monkeypatch.setattr(stages, "worker_init", lambda: ran.append(True))
-    old = signal.getsignal(signal.SIGTERM)
-    try:
-        sweep._worker_start(stages)
-        assert signal.getsignal(signal.SIGTERM) is sweep._stop_worker  # stops the worker's own processes first
-    finally:
-        signal.signal(signal.SIGTERM, old)  # pytest's own handling of SIGTERM
-    assert isinstance(tqdm.get_lock(), type(threading.RLock())) and ran == [True]

@@ -10,19 +10,17 @@ Sub-runs (each resumable, each with its own done-marker ``done/<kind>-<name>.jso
 
 A sub-run with a marker is reused, never re-run or overwritten; one without is (re)started, and the stage
 resumes what it left on disk (e.g. the training checkpoint). The same scheduler runs one sub-run at a time
-in this process or P at a time in worker processes; the ETA comes from the measured sub-run times only.
+in this process or P at a time in worker processes (``cofine.workers``); the ETA comes from the measured
+sub-run times only.
 """
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
-import signal
 import sys
-import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, Future, wait
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -31,6 +29,7 @@ from typing import Any, Protocol
 from cofine.errors import CofineError
 from cofine.experiments.config import ExperimentConfig, train_value
 from cofine.io import DiskFullError, atomic_write_json, is_disk_full, read_json_object
+from cofine.workers import worker_pool
 
 DATA_SPLITS = ("train", "cal", "val", "ood")
 SCORED_SPLITS = ("cal", "val", "ood")
@@ -378,18 +377,6 @@ class Progress:
 
 # ----------------------------------------------------------------- the scheduler
 
-class _Inline:
-    """A one-at-a-time executor in this process, with the pool's submit/shutdown interface."""
-
-    def submit(self, fn: Callable, *args: Any) -> Future:
-        fut: Future = Future()
-        fut.set_result(fn(*args))  # an exception propagates at once, as in a plain loop
-        return fut
-
-    def shutdown(self, wait: bool = True, cancel_futures: bool = False) -> None:
-        pass
-
-
 def run_sweep(subruns: list[SubRun], out: Path, stages: Stages, parallel: int = 1,
               progress: Progress | None = None) -> dict[str, dict]:
     """Run every sub-run not yet done, up to ``parallel`` at a time, each as soon as its dependencies are
@@ -418,7 +405,7 @@ def run_sweep(subruns: list[SubRun], out: Path, stages: Stages, parallel: int = 
         if missing:
             raise CofineError(f"sub-run {subrun.key} needs {', '.join(missing)}, which the plan does not hold")
     if pending:
-        with _executor(parallel, stages) as pool:  # an exception inside terminates the workers
+        with worker_pool(parallel, stages.worker_init) as pool:  # an exception inside terminates the workers
             error = _schedule(pool, pending, out, stages, parallel, prog, markers)
         if error is not None:  # raised after the pool closed normally: every sub-run that ran has finished
             raise error
@@ -477,94 +464,3 @@ def _finished(m: dict, i: int, subrun: SubRun, prog: Progress, markers: dict) ->
     markers[subrun.key] = {**m, "ran": True}
     prog.record(subrun, m["elapsed_s"])
     prog.say(i, subrun, f"finished in {hms(m['elapsed_s'])}")
-
-
-@contextlib.contextmanager
-def _executor(parallel: int, stages: Stages) -> Iterator[Any]:
-    """This process for ``parallel`` = 1; else a pool of spawned workers, one sub-run per worker process
-    (what a finished one held, a model and its activations, goes back to the OS). Leaving on an exception
-    (Ctrl-C, SIGTERM, a dead worker) terminates the workers instead of waiting for them."""
-    if parallel <= 1:
-        yield _Inline()
-        return
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
-
-    ctx = multiprocessing.get_context("spawn")  # fork after torch's thread pools can hang the child
-    before = set(multiprocessing.active_children())
-    pool = ProcessPoolExecutor(max_workers=parallel, mp_context=ctx, initializer=_worker_start,
-                               initargs=(stages,), max_tasks_per_child=1)
-    try:
-        with _sigterm_as_interrupt():
-            yield _Workers(pool)
-    except BaseException:
-        workers = [p for p in multiprocessing.active_children() if p not in before]
-        for p in workers:
-            p.terminate()
-        for p in workers:
-            p.join(timeout=10)
-            if p.is_alive():
-                p.kill()
-                p.join(timeout=5)
-        # only now, so the pool's own thread sees dead workers; shutting down first raced with it (a
-        # TypeError traceback from concurrent.futures when a worker had just exited after its task)
-        pool.shutdown(wait=True, cancel_futures=True)
-        raise
-    pool.shutdown(wait=True)
-
-
-class _Workers:
-    """The pool, whose workers start with SIGINT blocked: a terminal's Ctrl-C reaches the whole process
-    group, and a worker it hit while still starting up printed a traceback. This process takes the Ctrl-C
-    and terminates the workers (the mask is inherited by every worker the pool starts, also later ones)."""
-
-    def __init__(self, pool: Any) -> None:
-        self.pool = pool
-
-    def submit(self, fn: Callable, *args: Any) -> Future:
-        old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
-        try:
-            return self.pool.submit(fn, *args)
-        finally:
-            signal.pthread_sigmask(signal.SIG_SETMASK, old)
-
-
-def _worker_start(stages: Stages) -> None:
-    """First in every worker process, then ``stages.worker_init``:
-
-    - SIGTERM (how the sweep stops its workers) first terminates the worker's own processes (a data
-      sub-run's generation pool, which otherwise died on a broken pipe with a traceback), then exits;
-    - tqdm's lock is a thread lock: its default, a named semaphore, is left behind by a terminated worker
-      and reported as leaked by multiprocessing's resource tracker (workers draw no bars).
-    """
-    from tqdm import tqdm
-
-    signal.signal(signal.SIGTERM, _stop_worker)
-    tqdm.set_lock(threading.RLock())
-    stages.worker_init()
-
-
-def _stop_worker(signum: int, frame: Any) -> None:
-    import multiprocessing
-    import os
-
-    for child in multiprocessing.active_children():
-        child.terminate()
-    os._exit(128 + signum)  # as the default action would, without unwinding into whatever was running
-
-
-@contextlib.contextmanager
-def _sigterm_as_interrupt() -> Iterator[None]:
-    """While active (main thread only), SIGTERM raises KeyboardInterrupt so the workers get stopped."""
-
-    def _raise(signum, frame):
-        raise KeyboardInterrupt
-
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    old = signal.signal(signal.SIGTERM, _raise)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, old)
