@@ -318,6 +318,30 @@ def test_more_seeds_or_lambdas_extend_a_run_in_its_own_folder(tmp_path):
     assert run_experiment(_cfg(FEW), out, stages=fake)["tables"] == first["tables"] and fake.calls == []
 
 
+def test_plan_of_a_run_folder_marks_what_it_holds_and_totals_the_rest(tmp_path):
+    from cofine.experiments.pipeline import check_out
+    from cofine.experiments.sweep import plan_lines
+
+    def plan(cfg) -> list[str]:
+        check_out(cfg, out, "tiny")
+        return plan_lines(plan_subruns(cfg, "tiny"), cfg, FakeStages(), out)
+
+    out = tmp_path / "exp"
+    fresh = plan(_cfg(FEW))
+    assert not any("reused" in line for line in fresh) and not out.exists()
+    run_experiment(_cfg(FEW), out, stages=FakeStages())
+    more = plan(_cfg([*FEW, "methods.seeds=[0,1,2]"]))
+    todo = [line.split(". ")[1].split()[0] for line in more[:-1] if "reused" not in line]
+    assert todo == ["train/ua-l0-s2", "score/ua-l0-s2", "train/ui-s2", "score/ui-s2",
+                    "train/cofine-l0.1-s2", "score/cofine-l0.1-s2"]  # what the run would run (the test above)
+    n_done = len(plan_subruns(_cfg(FEW), "tiny"))
+    assert f"({n_done} of {n_done + 6} sub-runs done in {out}, reused)" in more[-1]
+    total = lambda lines: int(lines[-1].split("~")[1].split(" min")[0])  # noqa: E731
+    assert total(plan(_cfg(FEW))) == 0 < total(fresh)
+    with pytest.raises(CofineError, match=r"holds a run of a different config \(data.n_val: 40 -> 30\)"):
+        plan(_cfg(["data.n_val=30"]))  # --plan refuses what the run would refuse
+
+
 def test_non_experiment_folder_is_refused(tmp_path):
     (tmp_path / "x.txt").write_text("mine")
     with pytest.raises(CofineError, match="not empty and holds no cofine experiment"):

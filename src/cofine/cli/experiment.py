@@ -25,7 +25,7 @@ def register(subparsers) -> None:
     )
     p.add_argument("--out", help="run folder (default runs/experiments/<name>)")
     p.add_argument(
-        "--plan", action="store_true", help="print the sub-runs and the a-priori time estimate, run nothing"
+        "--plan", action="store_true", help="print the sub-runs and the a-priori time estimate of those --out does not hold yet, run nothing"
     )
     p.set_defaults(func=run, parser=p)
 
@@ -61,11 +61,13 @@ def run(args: argparse.Namespace) -> int:
     cfg = load_experiment_config(args.config, args.overrides)
     out = Path(args.out) if args.out else Path("runs") / "experiments" / cfg.name
     if args.plan:
+        from cofine.experiments.pipeline import check_out
         from cofine.experiments.stages import RealStages
         from cofine.experiments.sweep import plan_lines
 
         model, note = resolve_model(cfg.model, cfg.fallback_model)
         subs = plan_subruns(cfg, model)
+        check_out(cfg, out, model)  # what the run would refuse, --plan refuses too
         print("\n".join(plan_lines(subs, cfg, RealStages(cfg), out)) + (f" - {note}" if note else ""))
         return 0
     parts = ["cofine", "experiment", args.config, *(["--out", args.out] if args.out else []), *args.overrides]

@@ -56,17 +56,16 @@ def _short(v: Any) -> str:
     return s if len(s) <= 40 else s[:37] + "..."
 
 
-def prepare_out(cfg: ExperimentConfig, out: Path, model: str | None) -> None:
-    """Create or check the run folder: a folder holding a different config (or model) is an error."""
-    state_path = out / STATE
-    want = {"kind": "cofine-experiment", "config": defining_dict(cfg), "resolved_model": model}
+def check_out(cfg: ExperimentConfig, out: Path, model: str | None) -> None:
+    """The run folder is new, empty, or holds a run of this config with this model (else an error naming
+    the difference and the fix); reads only, so ``--plan`` says it too."""
     if out.exists() and not out.is_dir():
         raise CofineError(f"--out {out} is a file, not a folder; pass a folder path for the run")
-    lock_run_dir(out, "experiment folder")  # one writer per folder, held until this process exits
+    state_path = out / STATE
     if state_path.is_file():
         saved = read_json_object(state_path, "experiment state (which config the folder holds)",
                                  fix="restore it, or pass a new --out")
-        old, new = strip_non_defining(saved.get("config", {})), want["config"]
+        old, new = strip_non_defining(saved.get("config", {})), defining_dict(cfg)
         diff = diff_keys(old, new)
         if diff:
             what = "; ".join(f"{k}: {_short(get_dotted(old, k, UNSET))} -> {_short(get_dotted(new, k, UNSET))}"
@@ -81,14 +80,23 @@ def prepare_out(cfg: ExperimentConfig, out: Path, model: str | None) -> None:
                 f"output folder {out} was run with model {saved.get('resolved_model')!r}, now {model!r} would be "
                 "used; pass a new --out, or make the same model available again"
             )
-    elif any(p.name != LOCK_NAME for p in out.iterdir()):
+    elif out.is_dir() and any(p.name != LOCK_NAME for p in out.iterdir()):
         raise CofineError(
             f"output folder {out} is not empty and holds no cofine experiment; pass a new --out"
         )
+
+
+def prepare_out(cfg: ExperimentConfig, out: Path, model: str | None) -> None:
+    """Claim the run folder (its lock, held until this process exits) and write the resolved config and
+    versions; :func:`check_out` first, and again under the lock (another writer may have claimed it)."""
+    check_out(cfg, out, model)  # before the lock makes the folder
+    lock_run_dir(out, "experiment folder")
+    check_out(cfg, out, model)
     atomic_write_text(out / "config.yaml", yaml.safe_dump(to_dict(cfg), sort_keys=False))
     atomic_write_json(out / "versions.json", versions())
-    if not state_path.is_file():
-        atomic_write_json(state_path, want)
+    if not (out / STATE).is_file():
+        atomic_write_json(out / STATE, {"kind": "cofine-experiment", "config": defining_dict(cfg),
+                                        "resolved_model": model})
 
 
 def make_figures(cfg: ExperimentConfig, out: Path, results: analysis.Analysis, logs: dict) -> dict[str, Path]:

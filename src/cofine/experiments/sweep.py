@@ -247,17 +247,26 @@ def a_priori_row(cfg: ExperimentConfig) -> str:
 
 
 def plan_lines(subruns: list[SubRun], cfg: ExperimentConfig, stages: Stages, out: Path) -> list[str]:
-    """``--plan``: every sub-run with its a-priori minutes and a rough total for ``runtime.parallel``; the
-    prompts per scenario come from the first scenarios of each split (``Stages.mean_steps``)."""
+    """``--plan``: every sub-run with its a-priori minutes (or ``done, reused`` where ``out`` holds its
+    done-marker) and a rough total of what is left for ``runtime.parallel``; the prompts per scenario come
+    from the first scenarios of each split (``Stages.mean_steps``)."""
     row = a_priori_row(cfg)
     steps = {sub.name: stages.mean_steps(sub) for sub in subruns if sub.kind == "data" and "distribution" in sub.spec}
-    secs = [a_priori_seconds(subrun, cfg, A_PRIORI_COSTS[row], steps,
-                             lambda spec: stages.train_examples(spec, out, steps["train"])) for subrun in subruns]
-    lines = [f"{i:>3}. {subrun.key:<28} ~{s / 60:6.1f} min" for i, (subrun, s) in enumerate(zip(subruns, secs, strict=True), 1)]
+    done = {sub.key for sub in subruns if out.is_dir() and read_marker(out, sub) is not None}
+    lines, total = [], 0.0
+    for i, subrun in enumerate(subruns, 1):
+        if subrun.key in done:
+            lines.append(f"{i:>3}. {subrun.key:<28}  done, reused")
+            continue
+        s = a_priori_seconds(subrun, cfg, A_PRIORI_COSTS[row], steps,
+                             lambda spec: stages.train_examples(spec, out, steps["train"]))
+        total += s
+        lines.append(f"{i:>3}. {subrun.key:<28} ~{s / 60:6.1f} min")
     p = cfg.runtime.parallel
     at_once = f", {p} sub-runs at a time" if p > 1 else ""
-    lines.append(f"total ~{math.ceil(sum(secs) / p / 60)} min (a-priori estimate from A_PRIORI_COSTS['{row}']{at_once}; "
-                 "the sweep's own ETA is measured)")
+    reused = f" ({len(done)} of {len(subruns)} sub-runs done in {out}, reused)" if done else ""
+    lines.append(f"total ~{math.ceil(total / p / 60)} min{reused} (a-priori estimate from A_PRIORI_COSTS['{row}']"
+                 f"{at_once}; the sweep's own ETA is measured)")
     return lines
 
 
