@@ -57,3 +57,23 @@ def test_truncated_jsonl_names_the_line(tmp_path):
 def test_versions_lists_the_libraries():
     v = versions()
     assert {"python", "torch", "transformers", "peft", "minigrid"} <= set(v)
+
+
+def test_disk_full_means_names_what_was_written_and_passes_other_errors():
+    import errno
+
+    from cofine.io import DiskFullError, disk_full_means
+
+    with pytest.raises(DiskFullError, match="^disk full while writing X; free space") as info:
+        with disk_full_means("disk full while writing X; free space"):
+            try:
+                raise OSError(errno.ENOSPC, "No space left on device")
+            except OSError as e:  # wrapped, as torch and atomic_open wrap it
+                raise RuntimeError("save failed") from e
+    assert isinstance(info.value.__cause__, RuntimeError)
+    said = DiskFullError("sub-run train/x: free space")
+    with pytest.raises(DiskFullError) as info, disk_full_means("outer"):
+        raise said
+    assert info.value is said  # already says which sub-run: unchanged
+    with pytest.raises(ValueError), disk_full_means("outer"):
+        raise ValueError("not the disk")

@@ -58,6 +58,18 @@ def is_disk_full(exc: BaseException) -> bool:
     return False
 
 
+@contextlib.contextmanager
+def disk_full_means(message: str) -> Iterator[None]:
+    """A full disk inside (:func:`is_disk_full`) becomes ``DiskFullError(message)``, ``message`` saying what
+    was being written and how to go on; a DiskFullError raised inside already says so and passes unchanged."""
+    try:
+        yield
+    except BaseException as e:
+        if is_disk_full(e) and not isinstance(e, DiskFullError):
+            raise DiskFullError(message) from e
+        raise
+
+
 def check_output_file(
     path: str | Path, flag: str = "--out", overwrite: bool = False, inputs: Iterable[str | Path | None] = ()
 ) -> Path:

@@ -37,14 +37,7 @@ from cofine.experiments.sweep import (
     run_sweep,
     trained_models,
 )
-from cofine.io import (
-    DiskFullError,
-    atomic_write_json,
-    atomic_write_text,
-    is_disk_full,
-    read_json_object,
-    versions,
-)
+from cofine.io import atomic_write_json, atomic_write_text, disk_full_means, read_json_object, versions
 from cofine.locks import LOCK_NAME, lock_run_dir
 
 STATE = "experiment.json"
@@ -136,7 +129,8 @@ def run_experiment(cfg: ExperimentConfig, out: str | Path, stages: Stages | None
         from cofine.experiments.stages import RealStages
 
         stages = RealStages(cfg)
-    try:
+    with disk_full_means(f"disk full while writing to {out}: free space on that disk and run the same command "
+                         "again (finished sub-runs are kept and reused)"):  # also a temp file atomic_open wrapped
         subruns = plan_subruns(cfg, model)
         stages.check(subruns, out)  # bad train.* keys fail before the folder is claimed
         prepare_out(cfg, out, model)
@@ -160,13 +154,6 @@ def run_experiment(cfg: ExperimentConfig, out: str | Path, stages: Stages | None
         }
         atomic_write_json(out / "results.json", results)
         write_report(out / "REPORT.md", results, figures, res)
-    except (OSError, CofineError) as e:  # atomic_open wraps a failed temp file in CofineError
-        if is_disk_full(e) and not isinstance(e, DiskFullError):
-            raise DiskFullError(
-                f"disk full while writing to {out}: free space on that disk and run the same command again "
-                "(finished sub-runs are kept and reused)"
-            ) from e
-        raise
     return results
 
 

@@ -28,7 +28,7 @@ from typing import Any, Protocol
 
 from cofine.errors import CofineError
 from cofine.experiments.config import ExperimentConfig, train_value
-from cofine.io import DiskFullError, atomic_write_json, is_disk_full, read_json_object
+from cofine.io import atomic_write_json, disk_full_means, read_json_object
 from cofine.workers import worker_pool
 
 DATA_SPLITS = ("train", "cal", "val", "ood")
@@ -299,18 +299,12 @@ def run_one(execute: Callable[[SubRun, Path], dict], subrun: SubRun, out: Path) 
     """Execute ``subrun`` and write its done-marker (in this process or in a worker, so a finished sub-run's
     marker is on disk at once); a full disk becomes a DiskFullError naming the sub-run and the fix."""
     t = time.monotonic()
-    try:
+    with disk_full_means(f"disk full while running sub-run {subrun.key} in {out}: free space on that disk and run "
+                         f"the same command again (finished sub-runs are kept and reused, {subrun.key} resumes)"):
         summary = execute(subrun, out)
         m = {"key": subrun.key, "spec": subrun.spec, "meta": asdict(subrun.model) if subrun.model else {},
              "elapsed_s": time.monotonic() - t, "summary": summary}
         atomic_write_json(marker_path(out, subrun), _jsonable(m))
-    except BaseException as e:
-        if is_disk_full(e) and not isinstance(e, DiskFullError):
-            raise DiskFullError(
-                f"disk full while running sub-run {subrun.key} in {out}: free space on that disk and run the "
-                f"same command again (finished sub-runs are kept and reused, {subrun.key} resumes)"
-            ) from e
-        raise
     return m
 
 
