@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -133,8 +134,6 @@ def test_top_layers_sweep_shares_one_prefix_cache_and_forks_from_a_warm_start(tm
 
 def _grandchildren(pid: int) -> list[int]:
     """Processes whose parent is a child of ``pid`` (a worker's own processes), from /proc."""
-    from pathlib import Path
-
     parents = {}
     for stat in Path("/proc").glob("[0-9]*/stat"):
         try:
@@ -211,6 +210,7 @@ def test_stopping_a_parallel_sweep_stops_its_workers_and_the_rerun_reuses_what_f
     assert again.count("done earlier, reused") == len(finished), again
 
 
+@pytest.mark.skipif(not Path("/proc/self/stat").is_file(), reason="finds a worker's processes in Linux's /proc")
 def test_stopping_a_sweep_while_a_worker_generates_data_stops_the_generation_pool_too(tmp_path):
     """A data sub-run in a worker runs its own pool of generation processes: they go with it, quietly (they
     died on a broken pipe with a traceback each)."""
