@@ -56,9 +56,9 @@ def test_two_process_ddp_matches_one_process(tmp_path):
     a = load_file(tmp_path / "one" / "adapter" / "adapter_model.safetensors")
     b = load_file(tmp_path / "ddp" / "adapter" / "adapter_model.safetensors")
     assert a.keys() == b.keys()
-    # float reduction order differs (gloo all-reduce vs one batch); Adam normalises near-zero gradients
-    # (lora_A's gradient is ~0 while lora_B ~ 0), so allow a tenth of one step (lr = 1e-3)
-    # fp32 all-reduce vs one-process sums round differently per CPU kernel: 1.1e-4 on an AVX2-only EPYC
+    # float reduction order differs (gloo all-reduce vs one batch) and with it the CPU's fp32 kernels; Adam
+    # normalises near-zero gradients (lora_A's gradient is ~0 while lora_B ~ 0): allow half of one step
+    # (lr = 1e-3; measured 1.1e-4 on an AVX2-only EPYC, below 1e-4 on the AVX-512 machines)
     assert max((a[k] - b[k]).abs().max().item() for k in a) < 5e-4
     assert max((a[k] - b[k]).abs().max().item() for k in a if "lora_B" in k) < 1e-6
     assert any(a[k].abs().max() > 0 for k in a if "lora_B" in k)  # it did train
