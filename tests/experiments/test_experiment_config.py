@@ -143,22 +143,26 @@ def test_plan_costs_row_follows_the_dtype_auto_resolves_to(monkeypatch, capsys):
 
     monkeypatch.setattr(device.torch.cuda, "is_available", lambda: False)
     cfg = load_experiment_config("quick")
+    monkeypatch.setattr(device, "cpu_has_avx512", lambda: True)
     monkeypatch.setattr(device, "cpu_supports_bf16", lambda: True)
     assert a_priori_row(cfg) == "cpu-bf16"
     assert a_priori_row(load_experiment_config("quick", ["dtype=fp32"])) == "cpu-fp32"
     monkeypatch.setattr(device, "cpu_supports_bf16", lambda: False)
     assert a_priori_row(cfg) == "cpu-fp32"
+    monkeypatch.setattr(device, "cpu_has_avx512", lambda: False)
+    assert a_priori_row(cfg) == "cpu-fp32-avx2"
     assert a_priori_row(load_experiment_config("smoke")) == "tiny"
-    assert set(A_PRIORI_COSTS) == {"cpu-bf16", "cpu-fp32", "cuda", "tiny"}
+    assert set(A_PRIORI_COSTS) == {"cpu-bf16", "cpu-fp32", "cpu-fp32-avx2", "cuda", "tiny"}
     # the same plan costs more where the CPU computes in fp32, and the total names the row it used
     totals = {}
-    for bf16 in (True, False):
+    for row, bf16, avx512 in (("cpu-bf16", True, True), ("cpu-fp32", False, True), ("cpu-fp32-avx2", False, False)):
         monkeypatch.setattr(device, "cpu_supports_bf16", lambda bf16=bf16: bf16)
+        monkeypatch.setattr(device, "cpu_has_avx512", lambda avx512=avx512: avx512)
         assert main(["experiment", "quick", "--plan"]) == 0
         last = capsys.readouterr().out.strip().splitlines()[-1]
-        assert f"A_PRIORI_COSTS['{'cpu-bf16' if bf16 else 'cpu-fp32'}']" in last
-        totals[bf16] = int(last.split("~")[1].split(" min")[0])
-    assert totals[False] > 2 * totals[True]
+        assert f"A_PRIORI_COSTS['{row}']" in last
+        totals[row] = int(last.split("~")[1].split(" min")[0])
+    assert totals["cpu-fp32"] > 2 * totals["cpu-bf16"] and totals["cpu-fp32-avx2"] > 1.5 * totals["cpu-fp32"]
 
 
 def test_plan_counts_the_steps_of_the_scenarios_the_sweep_will_generate():

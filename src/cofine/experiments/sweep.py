@@ -203,9 +203,14 @@ def plan_subruns(cfg: ExperimentConfig, model: str | None) -> list[SubRun]:
 # cpu-fp32: the GoTo + PickUp 3-seed run on the 2-core VM without bf16 (2026-12-17, docs/training.md):
 #   frozen prefix 0.674 s and pre-trained scoring 0.788 s per prompt, δ on 178 prompts 29.4 s (0.165 s),
 #   2.05-2.16 ex/s (top 4); all-layer LoRA 4.68x slower than top 4 (bench_training.py, same run).
+# cpu-fp32-avx2: the GoTo + PickUp λ = 0.3 run on the 2-core AVX2-only EPYC (2026-12-17, docs/training.md):
+#   frozen prefix 1.045 s and pre-trained scoring 1.306 s per prompt, δ on 178 prompts 71-87 s (0.44 s),
+#   fine-tuned scoring 0.33-0.42 s, 0.79-1.36 ex/s per epoch (top 4); all-layer LoRA 4.65x slower than top 4
+#   (bench_training.py --style focus --threads 1 on that CPU: 0.27 against 1.26 ex/s).
 A_PRIORI_COSTS = {
     "cpu-bf16": {"prompt": 0.13, "prompt_top": 0.04, "example": 0.5, "example_top": 0.2, "scenario": 0.005},
     "cpu-fp32": {"prompt": 0.73, "prompt_top": 0.165, "example": 2.2, "example_top": 0.48, "scenario": 0.005},
+    "cpu-fp32-avx2": {"prompt": 1.17, "prompt_top": 0.4, "example": 4.7, "example_top": 1.0, "scenario": 0.005},
     "cuda": {"prompt": 0.01, "prompt_top": 0.005, "example": 0.04, "example_top": 0.02, "scenario": 0.005},
     "tiny": {"prompt": 0.004, "prompt_top": 0.004, "example": 0.0125, "example_top": 0.0125, "scenario": 0.005},
 }
@@ -231,19 +236,22 @@ def a_priori_seconds(subrun: SubRun, cfg: ExperimentConfig, costs: dict[str, flo
 
 def a_priori_row(cfg: ExperimentConfig) -> str:
     """The row of :data:`A_PRIORI_COSTS` for this config's model and machine: the device, and on a CPU
-    the dtype that ``auto`` resolves to (native bf16 or fp32: 2-6x apart in our measurements)."""
+    the dtype that ``auto`` resolves to (native bf16 or fp32: 2-6x apart in our measurements) and, in
+    fp32, whether the CPU has AVX-512 (without it, ~2x slower again)."""
     from cofine.scoring import is_tiny_model
 
     if is_tiny_model(cfg.model):
         return "tiny"
     import torch
 
-    from cofine.scoring.device import resolve_device, resolve_dtype
+    from cofine.scoring.device import cpu_has_avx512, resolve_device, resolve_dtype
 
     device = resolve_device(cfg.runtime.device)
     if device.type == "cuda":
         return "cuda"
-    return "cpu-bf16" if resolve_dtype(cfg.dtype, device) == torch.bfloat16 else "cpu-fp32"
+    if resolve_dtype(cfg.dtype, device) == torch.bfloat16:
+        return "cpu-bf16"
+    return "cpu-fp32" if cpu_has_avx512() else "cpu-fp32-avx2"
 
 
 def plan_lines(subruns: list[SubRun], cfg: ExperimentConfig, stages: Stages, out: Path) -> list[str]:

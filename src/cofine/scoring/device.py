@@ -36,6 +36,11 @@ def cpu_supports_bf16() -> bool:
     return torch.backends.cpu.get_cpu_capability() in {"AVX512_BF16", "AMX"}
 
 
+def cpu_has_avx512() -> bool:
+    """True when torch's CPU kernels use AVX-512 (or AMX); with AVX2 only, fp32 ran ~2x slower here."""
+    return torch.backends.cpu.get_cpu_capability().startswith(("AVX512", "AMX"))
+
+
 def resolve_device(device: str | None) -> torch.device:
     """``None``/``"auto"`` → CUDA when available, else CPU; an explicit device is validated."""
     if device in (None, "", "auto"):
