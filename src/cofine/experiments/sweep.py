@@ -204,7 +204,7 @@ def plan_subruns(cfg: ExperimentConfig, model: str | None) -> list[SubRun]:
 #   frozen prefix 0.674 s and pre-trained scoring 0.788 s per prompt, δ on 178 prompts 29.4 s (0.165 s),
 #   2.05-2.16 ex/s (top 4); all-layer LoRA 4.68x slower than top 4 (bench_training.py, same run).
 # cpu-fp32-avx2: the GoTo + PickUp λ = 0.3 run on the 2-core AVX2-only EPYC (2026-12-17, docs/training.md):
-#   frozen prefix 1.045 s and pre-trained scoring 1.306 s per prompt, δ on 178 prompts 71-87 s (0.44 s),
+#   frozen prefix 1.045 s and pre-trained scoring 1.306 s per prompt, δ on 178 prompts 46-87 s (0.26-0.49 s),
 #   fine-tuned scoring 0.33-0.42 s, 0.79-1.36 ex/s per epoch (top 4); all-layer LoRA 4.65x slower than top 4
 #   (bench_training.py --style focus --threads 1 on that CPU: 0.27 against 1.26 ex/s).
 A_PRIORI_COSTS = {
