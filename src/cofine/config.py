@@ -1,7 +1,8 @@
 """Typed configs from YAML with dotted ``key=value`` overrides (torchtune style).
 
 Configs are nested dataclasses. Unknown keys and wrong types are errors that name the key and
-list the valid ones; the resolved config is a plain dict saved next to every run.
+list the valid ones; the resolved config is a plain dict saved next to every run. A file may
+``include:`` others as its base (:func:`read_config_file`), as lm-evaluation-harness task files do.
 """
 
 from __future__ import annotations
@@ -215,6 +216,41 @@ def read_yaml_mapping(path: str | Path, where: str = "configs/") -> dict:
     return data
 
 
+INCLUDE_KEY = "include"
+
+
+def read_config_file(path: str | Path, where: str = "configs/", _chain: tuple[Path, ...] = ()) -> dict:
+    """The top-level mapping of YAML file ``path`` with its ``include:`` resolved.
+
+    ``include: FILE`` (or a list of files) names files whose mappings form this file's base: they are
+    merged in order, then this file's own keys override theirs, section by section (:func:`merge_dicts`).
+    A relative name is resolved from the folder of the file that includes it; included files may include
+    others. A missing included file or an include cycle is a CofineError naming the files.
+    """
+    p = Path(path)
+    data = read_yaml_mapping(p, where)
+    if INCLUDE_KEY not in data:
+        return data
+    names = data.pop(INCLUDE_KEY)
+    names = [names] if isinstance(names, str) else names
+    if not (isinstance(names, list) and names and all(isinstance(n, str) and n.strip() for n in names)):
+        raise CofineError(f"config file {p}: '{INCLUDE_KEY}' must be a file path or a list of file paths")
+    chain = (*_chain, p.resolve())
+    base: dict = {}
+    for name in names:
+        inc = p.parent / name
+        if inc.resolve() in chain:
+            cycle = " -> ".join(str(c) for c in (*chain, inc.resolve()))
+            raise CofineError(f"config file {p}: include cycle {cycle}; remove one of these includes")
+        if not inc.is_file():
+            raise CofineError(
+                f"config file {p}: included file {name} ({inc}) does not exist; fix '{INCLUDE_KEY}' "
+                "(a relative path is resolved from the including file's folder)"
+            )
+        base = merge_dicts(base, read_config_file(inc, where, chain))
+    return merge_dicts(base, data)
+
+
 def load_config(
     cls: type[T],
     path: str | Path | None = None,
@@ -223,13 +259,14 @@ def load_config(
     where: str = "configs/",
     normalise: Callable[[dict], dict] | None = None,
 ) -> T:
-    """Defaults of ``cls`` <- YAML file ``path`` <- dotted ``overrides``, validated by type.
+    """Defaults of ``cls`` <- YAML file ``path`` (with its ``include:``, :func:`read_config_file`) <- dotted
+    ``overrides``, validated by type.
 
     ``where`` is the folder named in the error for a missing or bad file. ``normalise`` (if given)
     rewrites the raw dict in place, once after the YAML and once after the overrides (aliases,
     shorthands). Strings such as "1e-4" become floats for float keys (:func:`from_dict`).
     """
-    data = read_yaml_mapping(path, where) if path is not None else {}
+    data = read_config_file(path, where) if path is not None else {}
     if normalise is not None:
         normalise(data)
     apply_overrides(data, overrides or [])
