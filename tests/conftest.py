@@ -1,7 +1,7 @@
 """Shared pytest fixtures: the real Gemma 3 tokenizer and the tiny random-weight model (session-scoped).
 
-The first session converts the embedded GGUF into the HF-format cache once (≈45 s); later sessions
-load the tokenizer in a couple of seconds. The real 270M model is only loaded by ``@pytest.mark.model``
+The embedded GGUF is in the HF-format cache before the first test (scripts/setup.sh converts it; a
+session that finds the cache empty converts it first, ≈50 s); the tokenizer then loads in a couple of seconds. The real 270M model is only loaded by ``@pytest.mark.model``
 tests through the ``embedded`` fixture.
 """
 
@@ -25,6 +25,18 @@ torch.set_num_threads(min(torch.get_num_threads(), 2))
 # an ignored SIGINT. The tests play a foreground terminal, so their children start with the default.
 if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
     signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _embedded_model_prepared():
+    """The embedded model converted into the cache before any test runs (scripts/setup.sh does it too).
+
+    Without it, the first test to touch the tokenizer (in process or in a `cofine` child) would do the
+    conversion and see its announcement on stderr, so an outcome would depend on the cache and the order.
+    """
+    from cofine.scoring.gguf import embedded_dir
+
+    embedded_dir()
 
 
 @pytest.fixture(scope="session")

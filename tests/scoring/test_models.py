@@ -254,3 +254,23 @@ def test_embedded_dir_converts_only_without_the_cache_marker(tmp_path, monkeypat
     target.mkdir(parents=True)
     (target / gguf.CACHE_MARKER).write_text("{}")
     assert gguf.embedded_dir() == target and len(calls) == 1  # a marked folder is used as it is
+
+
+def test_a_conversion_announces_itself_in_one_line_and_shows_no_bar(tmp_path, monkeypatch, capfd):
+    import functools
+
+    from transformers import modeling_gguf_pytorch_utils as gguf_utils
+
+    from cofine.scoring import gguf
+
+    monkeypatch.setenv("COFINE_CACHE", str(tmp_path))
+
+    def fake_convert(target, sha):  # runs the GGUF reader's own progress bar, as the real conversion does
+        for _ in gguf_utils.tqdm(range(3), desc="Converting and de-quantizing GGUF tensors..."):
+            pass
+
+    monkeypatch.setattr(gguf, "_convert_gguf", fake_convert)
+    target = gguf.embedded_dir()
+    err = capfd.readouterr().err
+    assert err.splitlines() == [gguf.PREPARING.format(target=target)]
+    assert not isinstance(gguf_utils.tqdm, functools.partial)  # the reader's own bar is back afterwards

@@ -10,9 +10,13 @@ its marker file (``CACHE_MARKER``) is there, so concurrent first uses do not see
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import json
 import os
 import shutil
+import sys
+from collections.abc import Iterator
 from pathlib import Path
 
 import torch
@@ -39,13 +43,53 @@ def embedded_identity() -> str:
     return f"embedded:{name}@{sha[:12]}"
 
 
+# what a command prints, once, when it finds the cache empty (one line: it keeps the one-line contracts)
+PREPARING = "cofine: preparing the embedded model once (~50 s): converting its GGUF into {target}"
+
+
 def embedded_dir() -> Path:
-    """The HF-format copy of the embedded model, converting the GGUF once on first use."""
+    """The HF-format copy of the embedded model, converting the GGUF once on first use.
+
+    The conversion announces itself with one line on stderr (``PREPARING``) and shows no progress bar.
+    """
     name, sha = embedded_name_sha()
     target = cache_root() / "models" / f"{name}-{sha[:12]}"
     if not (target / CACHE_MARKER).is_file():
-        _convert_gguf(target, sha)
+        print(PREPARING.format(target=target), file=sys.stderr, flush=True)
+        with _quiet_transformers():
+            _convert_gguf(target, sha)
     return target
+
+
+@contextlib.contextmanager
+def _quiet_transformers() -> Iterator[None]:
+    """No progress bars and no warnings from transformers while the GGUF is converted.
+
+    The GGUF reader calls ``tqdm`` directly (not transformers' switchable bar), so its module's ``tqdm``
+    is replaced by a disabled one for the duration.
+    """
+    from transformers import modeling_gguf_pytorch_utils as gguf_utils
+    from transformers.utils import logging as hf_logging
+
+    bars, level = hf_logging.is_progress_bar_enabled(), hf_logging.get_verbosity()
+    reader_bar = getattr(gguf_utils, "tqdm", None)
+    hf_logging.disable_progress_bar()
+    hf_logging.set_verbosity_error()
+    if reader_bar is not None:
+        gguf_utils.tqdm = functools.partial(reader_bar, disable=True)
+    try:
+        yield
+    finally:
+        if reader_bar is not None:
+            gguf_utils.tqdm = reader_bar
+        hf_logging.set_verbosity(level)
+        if bars:
+            hf_logging.enable_progress_bar()
+
+
+def prepare_embedded() -> None:
+    """Convert the embedded model into the cache now, if it is not there yet (scripts/setup.sh runs it)."""
+    print(f"embedded model ready in {embedded_dir()}", file=sys.stderr)
 
 
 def _convert_gguf(target: Path, sha: str) -> None:
