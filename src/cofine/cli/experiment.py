@@ -72,7 +72,7 @@ def run(args: argparse.Namespace) -> int:
         return 0
     parts = ["cofine", "experiment", args.config, *(["--out", args.out] if args.out else []), *args.overrides]
     command = " ".join(shlex.quote(a) for a in parts)
-    results = run_experiment(cfg, out, command=command)
+    results = run_experiment(cfg, out, command=command, estimate=True)
     from cofine.experiments.analysis import Analysis
 
     print()

@@ -33,6 +33,7 @@ from cofine.experiments.report import write_report
 from cofine.experiments.sweep import (
     PRETRAINED,
     Stages,
+    opening_lines,
     plan_subruns,
     run_sweep,
     trained_models,
@@ -111,10 +112,12 @@ def make_figures(cfg: ExperimentConfig, out: Path, results: analysis.Analysis, l
 
 
 def run_experiment(cfg: ExperimentConfig, out: str | Path, stages: Stages | None = None,
-                   command: str | None = None) -> dict:
+                   command: str | None = None, estimate: bool = False) -> dict:
     """Run (or resume) the sweep of §4 into ``out`` and write results.json, REPORT.md and the figures.
 
-    ``stages`` executes the sub-runs (default: the real layers, ``RealStages``). Returns the results dict.
+    ``stages`` executes the sub-runs (default: the real layers, ``RealStages``). With ``estimate`` the run
+    first prints ``--plan``'s estimate for this machine on stderr (``sweep.opening_lines``), once the folder
+    is claimed. Returns the results dict.
     """
     from cofine.scoring.models import (
         resolve_model,  # torch: not when only tables are imported (cofine evaluate)
@@ -134,6 +137,8 @@ def run_experiment(cfg: ExperimentConfig, out: str | Path, stages: Stages | None
         subruns = plan_subruns(cfg, model)
         stages.check(subruns, out)  # bad train.* keys fail before the folder is claimed
         prepare_out(cfg, out, model)
+        if estimate:
+            print("\n".join(opening_lines(subruns, cfg, stages, out)), file=sys.stderr, flush=True)
         markers = run_sweep(subruns, out, stages, parallel=cfg.runtime.parallel)
         res = analysis.analyse(cfg, out, [PRETRAINED] * cfg.methods.pretrained + trained_models(cfg))
         logs = {m.name: analysis.read_log(out / "runs" / m.name / "log.jsonl") for m in trained_models(cfg)}

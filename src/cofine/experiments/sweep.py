@@ -195,25 +195,29 @@ def plan_subruns(cfg: ExperimentConfig, model: str | None) -> list[SubRun]:
 
 # ----------------------------------------------------------------- the a-priori figure of --plan
 
-# Rough seconds per unit for one of two sub-runs at a time (one thread each) with the embedded 270M: one
-# focus prompt through every layer / through the top 4 layers over cached activations, one training
-# example with all-layer LoRA / top-4-layer LoRA, one generated scenario. Only `--plan` uses them.
-# cpu-bf16: `cofine experiment quick` on the 2-core AMX CPU (2026-12-15, docs/experiments.md): pre-trained
-#   scoring 0.145 s and frozen prefix 0.109 s per prompt, top 4 layers 0.038 s, 4.4-5.3 ex/s (top 4), ~2 ex/s (all layers).
-# cpu-fp32: the GoTo + PickUp 3-seed run on the 2-core VM without bf16 (2026-12-17, docs/training.md):
-#   frozen prefix 0.674 s and pre-trained scoring 0.788 s per prompt, δ on 178 prompts 29.4 s (0.165 s),
-#   2.05-2.16 ex/s (top 4); all-layer LoRA 4.68x slower than top 4 (bench_training.py, same run).
-# cpu-fp32-avx2: the GoTo + PickUp λ = 0.3 run on the 2-core AVX2-only EPYC (2026-12-17, docs/training.md):
-#   frozen prefix 1.045 s and pre-trained scoring 1.306 s per prompt, δ on 178 prompts 46-87 s (0.26-0.49 s),
-#   fine-tuned scoring 0.33-0.42 s, 0.79-1.36 ex/s per epoch (top 4); all-layer LoRA 4.65x slower than top 4
-#   (bench_training.py --style focus --threads 1 on that CPU: 0.27 against 1.26 ex/s).
-A_PRIORI_COSTS = {
-    "cpu-bf16": {"prompt": 0.13, "prompt_top": 0.04, "example": 0.5, "example_top": 0.2, "scenario": 0.005},
-    "cpu-fp32": {"prompt": 0.73, "prompt_top": 0.165, "example": 2.2, "example_top": 0.48, "scenario": 0.005},
-    "cpu-fp32-avx2": {"prompt": 1.17, "prompt_top": 0.4, "example": 4.7, "example_top": 1.0, "scenario": 0.005},
-    "cuda": {"prompt": 0.01, "prompt_top": 0.005, "example": 0.04, "example_top": 0.02, "scenario": 0.005},
-    "tiny": {"prompt": 0.004, "prompt_top": 0.004, "example": 0.0125, "example_top": 0.0125, "scenario": 0.005},
-}
+COSTS_FILE = Path(__file__).with_name("costs.yaml")
+COST_UNITS = ("prompt", "prompt_top", "example", "example_top", "scenario")
+
+
+def load_costs(path: Path = COSTS_FILE) -> tuple[dict[str, dict[str, float]], dict[str, dict[str, str]]]:
+    """The a-priori cost table (``costs.yaml``): seconds per unit of every row, and each row's provenance
+    (CPU, date, the run it was measured on). Only ``--plan`` and the run's opening estimate use it."""
+    from cofine.config import read_yaml_mapping
+
+    rows = read_yaml_mapping(path, "src/cofine/experiments/costs.yaml").get("rows")
+    if not isinstance(rows, dict) or not rows:
+        raise CofineError(f"{path}: no 'rows' mapping of a-priori costs; restore the file from the package")
+    costs, provenance = {}, {}
+    for name, row in rows.items():
+        units = {k: row.get(k) for k in COST_UNITS} if isinstance(row, dict) else {}
+        if not units or any(isinstance(v, bool) or not isinstance(v, int | float) or v < 0 for v in units.values()):
+            raise CofineError(f"{path}: row {name!r} needs a number >= 0 for each of {', '.join(COST_UNITS)}")
+        costs[name] = {k: float(v) for k, v in units.items()}
+        provenance[name] = {k: str(v) for k, v in (row.get("provenance") or {}).items()}
+    return costs, provenance
+
+
+A_PRIORI_COSTS, A_PRIORI_PROVENANCE = load_costs()
 
 
 def a_priori_seconds(subrun: SubRun, cfg: ExperimentConfig, costs: dict[str, float], steps: dict[str, float],
@@ -254,27 +258,65 @@ def a_priori_row(cfg: ExperimentConfig) -> str:
     return "cpu-fp32" if cpu_has_avx512() else "cpu-fp32-avx2"
 
 
+def _estimate(subruns: list[SubRun], cfg: ExperimentConfig, stages: Stages, out: Path,
+              row: str) -> tuple[list[tuple[SubRun, float | None]], float, int]:
+    """Each sub-run with its a-priori seconds from cost row ``row`` (None where ``out`` holds its done-marker),
+    the minutes left for ``runtime.parallel`` (rounded up) and how many sub-runs are done."""
+    steps = {sub.name: stages.mean_steps(sub) for sub in subruns if sub.kind == "data" and "distribution" in sub.spec}
+    done = {sub.key for sub in subruns if out.is_dir() and read_marker(out, sub) is not None}
+    each: list[tuple[SubRun, float | None]] = []
+    for subrun in subruns:
+        if subrun.key in done:
+            each.append((subrun, None))
+            continue
+        each.append((subrun, a_priori_seconds(subrun, cfg, A_PRIORI_COSTS[row], steps,
+                                              lambda spec: stages.train_examples(spec, out, steps["train"]))))
+    total = sum(s for _, s in each if s is not None)
+    return each, math.ceil(total / cfg.runtime.parallel / 60), len(done)
+
+
 def plan_lines(subruns: list[SubRun], cfg: ExperimentConfig, stages: Stages, out: Path) -> list[str]:
     """``--plan``: every sub-run with its a-priori minutes (or ``done, reused`` where ``out`` holds its
     done-marker) and a rough total of what is left for ``runtime.parallel``; the prompts per scenario come
     from the first scenarios of each split (``Stages.mean_steps``)."""
     row = a_priori_row(cfg)
-    steps = {sub.name: stages.mean_steps(sub) for sub in subruns if sub.kind == "data" and "distribution" in sub.spec}
-    done = {sub.key for sub in subruns if out.is_dir() and read_marker(out, sub) is not None}
-    lines, total = [], 0.0
-    for i, subrun in enumerate(subruns, 1):
-        if subrun.key in done:
-            lines.append(f"{i:>3}. {subrun.key:<28}  done, reused")
-            continue
-        s = a_priori_seconds(subrun, cfg, A_PRIORI_COSTS[row], steps,
-                             lambda spec: stages.train_examples(spec, out, steps["train"]))
-        total += s
-        lines.append(f"{i:>3}. {subrun.key:<28} ~{s / 60:6.1f} min")
+    each, minutes, n_done = _estimate(subruns, cfg, stages, out, row)
+    lines = [f"{i:>3}. {subrun.key:<28}  done, reused" if s is None else f"{i:>3}. {subrun.key:<28} ~{s / 60:6.1f} min"
+             for i, (subrun, s) in enumerate(each, 1)]
     p = cfg.runtime.parallel
     at_once = f", {p} sub-runs at a time" if p > 1 else ""
-    reused = f" ({len(done)} of {len(subruns)} sub-runs done in {out}, reused)" if done else ""
-    lines.append(f"total ~{math.ceil(total / p / 60)} min{reused} (a-priori estimate from A_PRIORI_COSTS['{row}']"
+    reused = f" ({n_done} of {len(subruns)} sub-runs done in {out}, reused)" if n_done else ""
+    lines.append(f"total ~{minutes} min{reused} (a-priori estimate from A_PRIORI_COSTS['{row}']"
                  f"{at_once}; the sweep's own ETA is measured)")
+    return lines
+
+
+def opening_lines(subruns: list[SubRun], cfg: ExperimentConfig, stages: Stages, out: Path) -> list[str]:
+    """What a run says before it starts: ``--plan``'s estimate for this machine, labelled as an estimate;
+    on a CPU that computes in fp32, why (no native bf16, or dtype fp32 asked for) and what the same plan
+    would take with native bf16; and what is quicker (``smoke``)."""
+    from cofine.scoring import is_tiny_model
+
+    row = a_priori_row(cfg)
+    _, minutes, n_done = _estimate(subruns, cfg, stages, out, row)
+    left = f" for the {len(subruns) - n_done} of {len(subruns)} sub-runs not done yet" if n_done else ""
+    at_once = f", {cfg.runtime.parallel} sub-runs at a time" if cfg.runtime.parallel > 1 else ""
+    lines = [f"cofine experiment {cfg.name}: estimate ~{minutes} min on this machine{left} (a-priori, from "
+             f"--plan's figures for {row}{at_once}; an estimate, not a measurement: the ETA below is measured)"]
+    if A_PRIORI_PROVENANCE[row].get("checked"):
+        lines.append(f"  that row was checked once: {A_PRIORI_PROVENANCE[row]['checked']}")
+    if row.startswith("cpu-fp32"):
+        _, bf16, _ = _estimate(subruns, cfg, stages, out, "cpu-bf16")
+        if cfg.dtype == "fp32":
+            why = "dtype fp32 was asked for, so cofine computes in fp32"
+        else:
+            why = "this CPU has no native bf16 (no amx_bf16 or avx512_bf16 in /proc/cpuinfo), so cofine computes in fp32"
+        if row == "cpu-fp32-avx2":
+            why += ", and without AVX-512 its fp32 kernels are slower again"
+        lines.append(f"  slower here: {why}; with native bf16 (e.g. AMX) the same plan is ~{bf16} min")
+    if not is_tiny_model(cfg.model):
+        lines.append("  quicker: `cofine experiment smoke` runs the whole pipeline on a tiny random-weight model in "
+                     "about 2 min (its numbers say nothing about the method); `--plan` lists every sub-run's estimate")
     return lines
 
 
