@@ -1,8 +1,10 @@
 """The scores file written by ``cofine score`` and read by calibrate/evaluate/train (docs/contracts.md).
 
-JSON Lines: a header line ``{"kind": "cofine-scores", "schema": 1, "model", "adapter", "prompt_style",
+JSON Lines: a header line ``{"kind": "cofine-scores", "schema": 2, "model", "adapter", "prompt_style",
 "dataset", "dataset_sha256", "n_scenarios", ...}`` then one ``{"id", "family", "actions", "probs"}`` line
-per scenario, where ``probs[t]`` = g(· | ℓ(t)) over the six options (paper §2). Pure Python/numpy.
+per scenario, where ``probs[t]`` = g(· | ℓ(t)) over step t's K_t options (paper §2): rows may differ in
+length, K_t in 2..36, and ``actions[t]`` < K_t. An optional ``options`` holds each step's option texts.
+Schema 1 files (six options at every step, as BabyAI) are read as they are. Pure Python/numpy.
 """
 
 from __future__ import annotations
@@ -17,9 +19,11 @@ import numpy as np
 from cofine.actions import NUM_ACTIONS
 from cofine.errors import CofineError
 from cofine.io import atomic_open, check_unique_scenario, iter_jsonl, sha256_file
+from cofine.labels import MAX_OPTIONS, MIN_OPTIONS, pad_rows
 
 KIND = "cofine-scores"
-SCHEMA = 1
+SCHEMA = 2
+READ_SCHEMAS = (1, 2)  # schema 1: six options at every step
 HEADER_KEYS = ("model", "adapter", "prompt_style", "dataset", "dataset_sha256", "n_scenarios")
 RECORD_KEYS = ("id", "family", "actions", "probs")
 SUM_TOL = 1e-3  # rows of g(.|l) must sum to 1 within this (probabilities are stored as floats)
@@ -29,6 +33,15 @@ _FIX = "re-run `cofine score` to regenerate it"
 
 def _as_list(x: Any) -> Any:
     return x.tolist() if isinstance(x, np.ndarray) else x
+
+
+def _rows(probs: Any) -> list:
+    """A (H, K) table as JSON rows, each cut to its step's options (a NaN-padded table becomes ragged)."""
+    if not isinstance(probs, np.ndarray):
+        return [_as_list(r) for r in probs]  # rows as given (ragged lists are already cut)
+    if probs.ndim == 2 and np.isnan(probs).any():
+        return [row[~np.isnan(row)].tolist() for row in probs]
+    return probs.tolist()
 
 
 def write_scores(path: str | Path, header: dict, records: list[dict], overwrite: bool = False) -> None:
@@ -44,12 +57,12 @@ def write_scores(path: str | Path, header: dict, records: list[dict], overwrite:
     with atomic_open(path, "w", overwrite=overwrite) as f:
         f.write(json.dumps(head, separators=(",", ":")) + "\n")
         for rec in records:
-            line = {k: _as_list(rec[k]) for k in RECORD_KEYS}
+            line = {k: _rows(rec[k]) if k == "probs" else _as_list(rec[k]) for k in RECORD_KEYS}
             line.update({k: _as_list(v) for k, v in rec.items() if k not in RECORD_KEYS})
             f.write(json.dumps(line, separators=(",", ":")) + "\n")
 
 
-def _check_record(rec: Any, where: str) -> dict:
+def _check_record(rec: Any, where: str, schema: int = SCHEMA) -> dict:
     """Validate one scenario line; ``where`` is ``file:line`` for the error message."""
     if not isinstance(rec, dict):
         raise CofineError(f"{where} is not a JSON object; the scores file is malformed, {_FIX}")
@@ -64,34 +77,40 @@ def _check_record(rec: Any, where: str) -> dict:
     if not isinstance(actions, list) or not all(
         isinstance(a, int) and not isinstance(a, bool) for a in actions
     ):
-        raise CofineError(f"{where}: 'actions' must be a list of integers 0..{NUM_ACTIONS - 1}; {_FIX}")
-    if any(a < 0 or a >= NUM_ACTIONS for a in actions):
-        raise CofineError(f"{where}: 'actions' has a value outside 0..{NUM_ACTIONS - 1}; {_FIX}")
-    try:
-        arr = np.asarray(probs)  # no dtype: strings or booleans must not be converted silently
-    except (TypeError, ValueError):  # ragged rows
-        arr = np.asarray([], dtype=object)
-    if arr.dtype.kind not in "iuf":
+        raise CofineError(f"{where}: 'actions' must be a list of option indices (integers); {_FIX}")
+    if not isinstance(probs, list) or not probs or not all(isinstance(r, list) for r in probs):
+        raise CofineError(f"{where}: 'probs' must be a list of rows, one per step (H >= 1); {_FIX}")
+    if not all(isinstance(x, int | float) and not isinstance(x, bool) for r in probs for x in r):
         raise CofineError(
-            f"{where}: 'probs' must be an (H, {NUM_ACTIONS}) table of numbers (JSON numbers, not strings "
-            f"or booleans); {_FIX}"
+            f"{where}: 'probs' must hold numbers only (JSON numbers, not strings or booleans); {_FIX}"
         )
-    arr = arr.astype(np.float64)
-    if arr.ndim != 2 or arr.shape[1] != NUM_ACTIONS or arr.shape[0] == 0:
+    widths = [len(r) for r in probs]
+    lo, hi = (NUM_ACTIONS, NUM_ACTIONS) if schema == 1 else (MIN_OPTIONS, MAX_OPTIONS)
+    for t, w in enumerate(widths):
+        if not lo <= w <= hi:
+            want = f"{NUM_ACTIONS} (schema 1)" if schema == 1 else f"{MIN_OPTIONS}..{MAX_OPTIONS}"
+            raise CofineError(f"{where}: 'probs' row {t} has {w} options, expected {want}; {_FIX}")
+    if len(actions) != len(probs):
         raise CofineError(
-            f"{where}: 'probs' has shape {arr.shape}, expected (H, {NUM_ACTIONS}) with H >= 1; {_FIX}"
+            f"{where}: {len(actions)} actions but {len(probs)} probability rows; they must match, {_FIX}"
         )
-    if len(actions) != arr.shape[0]:
-        raise CofineError(
-            f"{where}: {len(actions)} actions but {arr.shape[0]} probability rows; they must match, {_FIX}"
-        )
-    with np.errstate(over="ignore", invalid="ignore"):  # 1e308 rows overflow: an error below, not a warning
-        bad = not np.all(np.isfinite(arr)) or np.any(arr < 0) or np.any(np.abs(arr.sum(axis=1) - 1.0) > SUM_TOL)
+    for t, (a, w) in enumerate(zip(actions, widths, strict=True)):
+        if not 0 <= a < w:
+            raise CofineError(f"{where}: 'actions' step {t} is {a}, outside its {w} options 0..{w - 1}; {_FIX}")
+    options = rec.get("options")
+    if options is not None and (
+        not isinstance(options, list)
+        or len(options) != len(probs)
+        or any(not isinstance(o, list) or len(o) != w or not all(isinstance(x, str) for x in o)
+               for o, w in zip(options, widths, strict=True))
+    ):
+        raise CofineError(f"{where}: 'options' must hold each step's option texts, one per probability; {_FIX}")
+    with np.errstate(over="ignore", invalid="ignore"):
+        arr = [np.asarray(r, dtype=np.float64) for r in probs]
+        bad = any(not np.all(np.isfinite(r)) or np.any(r < 0) or abs(r.sum() - 1.0) > SUM_TOL for r in arr)
     if bad:
         raise CofineError(f"{where}: 'probs' rows must be non-negative and sum to 1; {_FIX}")
     return rec
-
-
 # header values that must be a string or null (identity and provenance of the scores)
 _HEADER_STR_KEYS = ("model", "adapter", "prompt_style", "dataset", "dataset_sha256")
 
@@ -100,8 +119,11 @@ def _check_header(obj: Any, where: str) -> dict:
     """Validate the header line: kind, schema and the type of every header value."""
     if not isinstance(obj, dict) or obj.get("kind") != KIND:
         raise CofineError(f"{where}: not a cofine scores file (header kind must be '{KIND}'); {_FIX}")
-    if isinstance(obj.get("schema"), bool) or obj.get("schema") != SCHEMA:
-        raise CofineError(f"{where}: scores schema {obj.get('schema')!r} is not {SCHEMA}; {_FIX}")
+    if isinstance(obj.get("schema"), bool) or obj.get("schema") not in READ_SCHEMAS:
+        raise CofineError(
+            f"{where}: scores schema {obj.get('schema')!r} is not one this cofine reads "
+            f"({', '.join(map(str, READ_SCHEMAS))}); {_FIX}"
+        )
     for key in _HEADER_STR_KEYS:
         value = obj.get(key)
         if value is not None and not isinstance(value, str):
@@ -133,7 +155,7 @@ def read_scores(path: str | Path) -> tuple[dict, list[dict]]:
         if header is None:
             header = _check_header(obj, where)
             continue
-        rec = _check_record(obj, where)
+        rec = _check_record(obj, where, header["schema"])
         check_unique_scenario(seen, rec["id"], lineno, where, _FIX)
         records.append(rec)
     if header is None:
@@ -178,9 +200,15 @@ def check_against_dataset(
         raise CofineError(f"{fail} (dataset sha256 changed since scoring); re-run cofine score")
 
 
+def _table(rows: Any) -> np.ndarray:
+    if isinstance(rows, np.ndarray) or len({len(r) for r in rows}) == 1:
+        return np.asarray(rows, dtype=np.float64)
+    return pad_rows(rows)
+
+
 def as_arrays(records: Sequence[dict]) -> tuple[list[np.ndarray], list[np.ndarray], list[str]]:
-    """Records -> (probs_list [(H_i, 6)], actions_list [(H_i,)], families [D])."""
-    probs_list = [np.asarray(r["probs"], dtype=np.float64) for r in records]  # each (H_i, 6)
+    """Records -> (probs_list [(H_i, K)], actions_list [(H_i,)], families [D]); ragged rows NaN-padded."""
+    probs_list = [_table(r["probs"]) for r in records]  # each (H_i, K)
     actions_list = [np.asarray(r["actions"], dtype=np.int64) for r in records]  # each (H_i,)
     families = [str(r.get("family", "")) for r in records]
     return probs_list, actions_list, families

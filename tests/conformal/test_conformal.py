@@ -127,8 +127,9 @@ def test_prediction_sets_eq1_including_ties_and_empty():
     assert not sets[1].any()  # empty set: every score below δ
     np.testing.assert_array_equal(sets[2], [False] * 5 + [True])
     assert prediction_sets(probs, 0.0).all()
-    with pytest.raises(CofineError):
-        prediction_sets(probs[:, :5], 0.3)
+    assert prediction_sets(probs[:, :5], 0.3).shape == (3, 5)  # any K from 2 up
+    with pytest.raises(CofineError, match="K"):
+        prediction_sets(probs[:, :1], 0.3)  # one option is no choice
 
 
 @pytest.mark.parametrize("alpha", [0.0, 1.0, -0.1, 1.5, float("nan"), "x"])

@@ -33,7 +33,7 @@ def test_roundtrip(tmp_path):
     p = tmp_path / "s.jsonl"
     write_scores(p, HEADER, _records())
     header, recs = read_scores(p)
-    assert header["kind"] == "cofine-scores" and header["schema"] == 1 and header["n_scenarios"] == 2
+    assert header["kind"] == "cofine-scores" and header["schema"] == 2 and header["n_scenarios"] == 2
     assert header["model"] == "tiny:0" and header["dataset_sha256"] is None
     assert [r["id"] for r in recs] == ["s0", "s1"]
     probs, acts, fams = as_arrays(recs)
@@ -67,7 +67,7 @@ GOOD = {"id": "x", "family": "GoTo", "actions": [0], "probs": [[1, 0, 0, 0, 0, 0
 @pytest.mark.parametrize(
     "record,match",
     [
-        ({**GOOD, "probs": [[0.5, 0.5, 0, 0, 0]]}, "shape"),
+        ({**GOOD, "probs": [[0.5, 0.5, 0, 0, 0]]}, r"5 options, expected 6 \(schema 1\)"),
         ({**GOOD, "probs": [[0.5, 0.4, 0, 0, 0, 0]]}, "sum to 1"),
         ({**GOOD, "probs": [[1.5, -0.5, 0, 0, 0, 0]]}, "non-negative"),
         ({**GOOD, "actions": [6]}, "outside"),
@@ -95,8 +95,8 @@ def test_header_and_truncation_errors(tmp_path):
     _write_lines(p, [{"kind": "cofine-dataset"}, GOOD])
     with pytest.raises(CofineError, match=r"s.jsonl:1: not a cofine scores file"):
         read_scores(p)
-    _write_lines(p, [{"kind": "cofine-scores", "schema": 2}])
-    with pytest.raises(CofineError, match="schema"):
+    _write_lines(p, [{"kind": "cofine-scores", "schema": 3}])
+    with pytest.raises(CofineError, match="schema 3 is not one this cofine reads"):
         read_scores(p)
     _write_lines(p, [{"kind": "cofine-scores", "schema": 1, "n_scenarios": 3}, GOOD, {**GOOD, "id": "y"}])
     with pytest.raises(CofineError, match="truncated"):
@@ -117,3 +117,38 @@ def test_check_against_dataset(tmp_path):
     d.write_text("abc\n")
     with pytest.raises(CofineError, match="sha256"):
         check_against_dataset({"dataset_sha256": "0" * 64}, recs, ds, dataset_path=d)
+
+
+RAGGED = {"id": "r", "family": "kitchen", "actions": [1, 3, 0],
+          "probs": [[0.2, 0.8], [0.1, 0.1, 0.1, 0.7], [0.5, 0.1, 0.1, 0.1, 0.1, 0.1]],
+          "options": [["a", "b"], ["a", "b", "c", "d"], list("abcdef")]}
+
+
+def test_schema_2_reads_rows_of_their_own_width_nan_padded(tmp_path):
+    p = tmp_path / "s.jsonl"
+    write_scores(p, HEADER, [RAGGED, GOOD])
+    _, recs = read_scores(p)
+    probs, acts, fams = as_arrays(recs)
+    assert probs[0].shape == (3, 6) and np.isnan(probs[0][0, 2:]).all() and probs[0][1, 3] == 0.7
+    assert probs[1].shape == (1, 6) and not np.isnan(probs[1]).any()
+    assert recs[0]["options"][1] == ["a", "b", "c", "d"] and fams == ["kitchen", "GoTo"]
+    write_scores(p, HEADER, [{**RAGGED, "probs": probs[0]}], overwrite=True)  # a padded table is cut back
+    assert read_scores(p)[1][0]["probs"] == RAGGED["probs"]
+
+
+@pytest.mark.parametrize(
+    "record,match",
+    [
+        ({**RAGGED, "probs": [[1.0], *RAGGED["probs"][1:]]}, "row 0 has 1 options"),
+        ({**RAGGED, "actions": [2, 3, 0]}, "step 0 is 2, outside its 2 options 0..1"),
+        ({**RAGGED, "options": [["a"], ["a", "b", "c", "d"], list("abcdef")]}, "one per probability"),
+        ({**RAGGED, "probs": [[0.5, 0.5], [0.25] * 4, [1 / 37] * 37]}, "37 options, expected 2..36"),
+        ({**RAGGED, "probs": [[0.5, [0.5]], *RAGGED["probs"][1:]]}, "numbers only"),
+    ],
+)
+def test_schema_2_refuses_a_bad_ragged_record_in_one_line(tmp_path, record, match):
+    p = tmp_path / "s.jsonl"
+    _write_lines(p, [{"kind": "cofine-scores", "schema": 2, "n_scenarios": 1}, record])
+    with pytest.raises(CofineError, match=match) as e:
+        read_scores(p)
+    assert f"{p}:2" in str(e.value) and "\n" not in str(e.value)

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cofine.conformal.calibration import calibrate_scores, true_action_scores
+from cofine.conformal.calibration import calibrate_scores, stack_tables, true_action_scores
 from cofine.errors import CofineError
 
 DIFF_METRICS = ("set_size", "help_rate", "verification_rate", "coverage")
@@ -33,7 +33,7 @@ RESAMPLED = ("seeds", "cal", "val")  # the sources of variation the bootstrap dr
 
 @dataclass(frozen=True)
 class ModelScores:
-    """One model's scores: calibration and validation, (H_i, 6) per scenario, same scenarios for every model."""
+    """One model's scores: calibration and validation, (H_i, K) per scenario, same scenarios for every model."""
 
     cal: Sequence[np.ndarray]
     val: Sequence[np.ndarray]
@@ -61,14 +61,14 @@ class DifferenceCI:
 class _Steps:
     """One model's validation steps flattened once: probabilities, the expert action's, scenario index."""
 
-    probs: np.ndarray  # (T, 6)
+    probs: np.ndarray  # (T, K), NaN where a step has fewer options (never in a set)
     true: np.ndarray  # (T,) g(a*_t | ℓ(t)) of the expert action
     scenario: np.ndarray  # (T,) index of the step's scenario in 0..D-1
     steps: np.ndarray  # (D,) H_i
 
     @classmethod
     def of(cls, val: Sequence[np.ndarray], val_actions: Sequence[np.ndarray]) -> _Steps:
-        probs = np.concatenate([np.asarray(p) for p in val])  # (T, 6)
+        probs = stack_tables(val)  # (T, K)
         acts = np.concatenate([np.asarray(a) for a in val_actions])  # (T,)
         steps = np.array([len(a) for a in val_actions])  # (D,)
         return cls(probs, probs[np.arange(len(acts)), acts], np.repeat(np.arange(len(steps)), steps), steps)

@@ -1,4 +1,9 @@
-"""Split conformal calibration (paper §3.1, Algorithm 1, eq. 2) and prediction sets (eq. 1). Pure numpy."""
+"""Split conformal calibration (paper §3.1, Algorithm 1, eq. 2) and prediction sets (eq. 1). Pure numpy.
+
+Scores of one scenario are an (H, K) table: row t holds g(· | ℓ(t)) over that step's options. Steps
+may offer different numbers of options: a row with fewer than K options is padded with NaN
+(:func:`pad_rows`), and a NaN is never in a set, never the top option and never the right one.
+"""
 
 from __future__ import annotations
 
@@ -8,8 +13,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from cofine.actions import NUM_ACTIONS
 from cofine.errors import CofineError
+from cofine.labels import MAX_OPTIONS, MIN_OPTIONS, pad_rows  # noqa: F401  (re-exported)
 
 # (D+1)(1-α) within this of an integer counts as that integer: 10*(1-0.7) = 3.0000000000000004 must give k=3
 _CEIL_TOL = 1e-9
@@ -28,18 +33,48 @@ def check_alpha(alpha: float) -> float:
     return a
 
 
+def option_counts(probs: np.ndarray) -> np.ndarray:
+    """K of each row of a NaN-padded table: (N, K) -> (N,)."""
+    return (~np.isnan(probs)).sum(axis=1)
+
+
 def check_score_lists(probs_list: Sequence[np.ndarray], actions_list: Sequence[np.ndarray]) -> None:
-    """One (H_i, 6) score table per scenario and one action sequence of length H_i ≥ 1 for each, else
-    CofineError naming the first scenario that does not fit."""
+    """One (H_i, K) score table per scenario and one action sequence of length H_i ≥ 1 for each; every row
+    has its own K in MIN_OPTIONS..MAX_OPTIONS options (NaN after them) and its action indexes one of them,
+    else CofineError naming the first scenario and step that does not fit."""
     if len(probs_list) != len(actions_list):
         raise CofineError(
             f"{len(probs_list)} score tables but {len(actions_list)} action sequences; they must match"
         )
     for i, (p, a) in enumerate(zip(probs_list, actions_list, strict=True)):
-        if p.ndim != 2 or p.shape[1] != NUM_ACTIONS or p.shape[0] != len(a) or len(a) == 0:
+        p = np.asarray(p)
+        if p.ndim != 2 or p.shape[0] != len(a) or len(a) == 0:
             raise CofineError(
-                f"scenario {i}: scores of shape {p.shape} do not fit {len(a)} actions; "
-                f"expected (H, {NUM_ACTIONS}) with H = len(actions) >= 1"
+                f"scenario {i}: scores of shape {p.shape} do not fit its {len(a)} steps; expected one row per "
+                "step (H, K), H = len(actions) >= 1"
+            )
+        nan = np.isnan(p)
+        if not nan.any():  # every step offers all K columns
+            if not MIN_OPTIONS <= p.shape[1] <= MAX_OPTIONS:
+                raise CofineError(
+                    f"scenario {i}: scores of width {p.shape[1]}; a step offers {MIN_OPTIONS}..{MAX_OPTIONS} options"
+                )
+            k = np.full(len(a), p.shape[1])
+        else:
+            k = (~nan).sum(axis=1)  # (H,)
+            if np.any(nan[:, :-1] & ~nan[:, 1:]):
+                t = int(np.flatnonzero((nan[:, :-1] & ~nan[:, 1:]).any(axis=1))[0])
+                raise CofineError(f"scenario {i} step {t}: a missing score before a present one; pad rows at the end")
+            if np.any(k < MIN_OPTIONS):
+                t = int(np.flatnonzero(k < MIN_OPTIONS)[0])
+                raise CofineError(f"scenario {i} step {t}: {int(k[t])} option(s), a step needs at least {MIN_OPTIONS}")
+        acts = np.asarray(a)
+        bad = (acts < 0) | (acts >= k)
+        if bad.any():
+            t = int(np.flatnonzero(bad)[0])
+            raise CofineError(
+                f"scenario {i} step {t}: the right option's index {int(acts[t])} is outside its {int(k[t])} "
+                f"options 0..{int(k[t]) - 1}"
             )
 
 
@@ -48,12 +83,21 @@ def true_action_scores(probs_list: Sequence[np.ndarray], actions_list: Sequence[
     check_score_lists(probs_list, actions_list)
     if not probs_list:
         return np.zeros(0)
-    probs = np.concatenate([np.asarray(p, dtype=np.float64) for p in probs_list])  # (N, 6)
+    probs = stack_tables(probs_list)  # (N, K)
     acts = np.concatenate([np.asarray(a, dtype=np.int64) for a in actions_list])  # (N,)
     lengths = np.array([len(a) for a in actions_list])  # (D,)
     starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])  # (D,)
     g_true = probs[np.arange(len(acts)), acts]  # (N,)
     return np.minimum.reduceat(g_true, starts)  # (D,)
+
+
+def stack_tables(probs_list: Sequence[np.ndarray]) -> np.ndarray:
+    """The steps of all scenarios as one (N, max K) float64 table (NaN-padded where K differs)."""
+    tables = [np.asarray(p, dtype=np.float64) for p in probs_list]
+    width = max(t.shape[1] for t in tables)
+    if all(t.shape[1] == width for t in tables):
+        return np.concatenate(tables)
+    return np.concatenate([np.pad(t, ((0, 0), (0, width - t.shape[1])), constant_values=np.nan) for t in tables])
 
 
 def nonconformity(probs_list: Sequence[np.ndarray], actions_list: Sequence[np.ndarray]) -> np.ndarray:
@@ -169,8 +213,11 @@ def full_sets_message(cal: Calibration) -> str | None:
 
 
 def prediction_sets(probs: np.ndarray, delta: float) -> np.ndarray:
-    """Eq. 1: C(t) = {a ∈ A : g(a | ℓ(t)) ≥ δ}. ``probs`` (N, 6) → bool mask (N, 6); a row may be empty."""
+    """Eq. 1: C(t) = {a ∈ A(t) : g(a | ℓ(t)) ≥ δ}. ``probs`` (N, K), NaN where a step has fewer options,
+    → bool mask (N, K); a padded option is never in a set, even at δ = 0; a row may be empty."""
     probs = np.asarray(probs, dtype=np.float64)
-    if probs.ndim != 2 or probs.shape[1] != NUM_ACTIONS:
-        raise CofineError(f"scores of shape {probs.shape} are not (N, {NUM_ACTIONS})")
-    return probs >= float(delta)  # (N, 6)
+    if probs.ndim != 2 or not MIN_OPTIONS <= probs.shape[1] <= MAX_OPTIONS:
+        raise CofineError(
+            f"scores of shape {probs.shape} are not (N, K) with {MIN_OPTIONS} <= K <= {MAX_OPTIONS} options"
+        )
+    return probs >= float(delta)  # (N, K); NaN >= δ is False

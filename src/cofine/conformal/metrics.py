@@ -20,6 +20,7 @@ from cofine.conformal.calibration import (
     calibrate_scores,
     check_score_lists,
     prediction_sets,
+    stack_tables,
     true_action_scores,
 )
 from cofine.errors import CofineError
@@ -39,13 +40,20 @@ METRIC_KEYS = (
 )
 
 
+def top_option(probs: np.ndarray) -> np.ndarray:
+    """The index of each row's highest score, (N, K) -> (N,); a NaN-padded option is never it."""
+    if np.isnan(probs).any():
+        probs = np.where(np.isnan(probs), -np.inf, probs)
+    return probs.argmax(axis=1)
+
+
 def _metrics(probs: np.ndarray, acts: np.ndarray, seg: np.ndarray, n_scen: int, delta: float) -> dict:
-    """Metrics of one group of steps. probs (N, 6), acts (N,), seg (N,) = scenario index in 0..n_scen-1."""
-    sets = prediction_sets(probs, delta)  # (N, 6)
+    """Metrics of one group of steps. probs (N, K), acts (N,), seg (N,) = scenario index in 0..n_scen-1."""
+    sets = prediction_sets(probs, delta)  # (N, K)
     size = sets.sum(axis=1)  # (N,)
     n = len(acts)
     covered = sets[np.arange(n), acts]  # (N,)
-    top1 = probs.argmax(axis=1) == acts  # (N,)
+    top1 = top_option(probs) == acts  # (N,)
     single = size == 1  # (N,)
     exact = single & covered  # (N,)  C(t) = {τ(t)}
     empty = size == 0  # (N,)
@@ -91,7 +99,7 @@ def evaluate_sets(
         raise CofineError(
             "the validation set is empty; score a validation dataset with at least one scenario"
         )
-    probs = np.concatenate([np.asarray(p, dtype=np.float64) for p in probs_list])  # (N, 6)
+    probs = stack_tables(probs_list)  # (N, K)
     acts = np.concatenate([np.asarray(a, dtype=np.int64) for a in actions_list])  # (N,)
     lengths = np.array([len(a) for a in actions_list])  # (D,)
     seg = np.repeat(np.arange(len(lengths)), lengths)  # (N,)
@@ -139,7 +147,9 @@ def per_action_top1(probs_list: Sequence[np.ndarray], actions_list: Sequence[np.
     one action first everywhere (recall 1 there, 0 for the others); a model that reads the scene picks up
     the rarer, local actions too (e.g. "pick up" when the object is in front)."""
     check_score_lists(probs_list, actions_list)
-    first = np.concatenate(probs_list).argmax(axis=1)  # (N,)
+    if any(np.asarray(p).shape[1] != NUM_ACTIONS for p in probs_list):
+        raise CofineError(f"per-action recall names the {NUM_ACTIONS} BabyAI actions; these scores have other options")
+    first = top_option(stack_tables(probs_list))  # (N,)
     expert = np.concatenate(actions_list)  # (N,)
     rows = []
     for a in range(NUM_ACTIONS):
