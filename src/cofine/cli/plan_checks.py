@@ -1,4 +1,4 @@
-"""Checks of `cofine plan`'s arguments that must run before any model is loaded (issue 11).
+"""Checks of `cofine plan`'s arguments that must run before any model is loaded.
 
 Kept apart from ``cli/plan.py`` so that the planner CLI needs one call: :func:`check_plan_args`.
 """

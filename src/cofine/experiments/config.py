@@ -75,7 +75,7 @@ class RuntimeSection:
 @dataclass
 class WarmStartSection:
     """One cross-entropy (UA) run per seed from which every method of that seed branches with equal steps
-    (issue 10; one reading of Appendix B's "introduce the CP loss in phases"): the CPU budget is spent on
+    (one reading of Appendix B's "introduce the CP loss in phases"): the CPU budget is spent on
     learning the scenes once per seed instead of once per model. Off = every model starts from the base
     (the paper). ``train`` overrides ``TrainConfig`` for the warm-start runs, on top of the top-level ``train``."""
 

@@ -22,7 +22,7 @@ percept order, then what is carried::
 (``Objects: none.`` when there are none.)
 
 ``focus`` — ``compact`` with the mission's objects first and the cell in front stated, for
-learnability at CPU scale (issue 10): the decision mostly depends on where the mission's objects are
+learnability at CPU scale: the decision mostly depends on where the mission's objects are
 and on what is directly ahead, so those facts come first instead of having to be looked up in the
 object list. Deterministic, computed from the percepts and the mission text only::
 

@@ -1,4 +1,4 @@
-"""Device and dtype policy for the scoring LLM (issue 3 §1).
+"""Device and dtype policy for the scoring LLM.
 
 CUDA when present (bf16 if the GPU supports it); on CPU bf16 weights where the CPU has native bf16
 matmuls (AMX / AVX512-BF16), fp32 otherwise. Gemma 3 is never run in fp16 (its activations overflow).

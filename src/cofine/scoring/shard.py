@@ -1,4 +1,4 @@
-"""Process sharding for scoring under ``accelerate launch`` / ``torchrun`` (issue 3 §2, scale-out).
+"""Process sharding for scoring under ``accelerate launch`` / ``torchrun`` (scale-out).
 
 All processes build the same length-sorted batch plan; process r takes batches r, r+W, r+2W, ...
 and the scored rows are all-gathered, so every process ends with the full result and rank 0 writes

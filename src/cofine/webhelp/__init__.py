@@ -1,4 +1,4 @@
-"""The web helper (issue 13): a local page where a person sees the robot's frame and answers its help requests.
+"""The web helper: a local page where a person sees the robot's frame and answers its help requests.
 
 ``cofine plan --web`` starts :class:`~cofine.webhelp.server.WebServer` (Starlette on uvicorn, bound to
 127.0.0.1, per-run token) around a :class:`~cofine.webhelp.state.WebHelper`, the planner's helper.

@@ -1,6 +1,6 @@
 """The local web server of the web helper: a Starlette app served by uvicorn in a background thread.
 
-Security (issue 13): the socket binds 127.0.0.1 unless ``allow_remote``; every request must carry the
+Security: the socket binds 127.0.0.1 unless ``allow_remote``; every request must carry the
 per-run token (``?token=`` as in the printed URL, or the ``X-Cofine-Token`` header), else 403; the app
 serves only its inline page and in-memory state (no file is read; the only file written is the run's
 interventions log, by the planner side), so no endpoint can reach outside the run's output folder.
