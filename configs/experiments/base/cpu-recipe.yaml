@@ -1,5 +1,5 @@
 # The CPU recipe that the `quick` and `cpu` presets include (`include: base/cpu-recipe.yaml`); a preset's
-# own keys override these. Why each choice: docs/training.md, "The CPU recipe"; the measurements behind
+# own keys override these. Why each choice: docs/training.md, "CPU recipe"; the measurements behind
 # them: docs/results/cpu-recipe-ablations.md.
 #   - the embedded Gemma 3 270M with `focus` prompts (the mission's objects and the cell in front first);
 #   - LoRA (r 16, α 128) on all seven linear layers of the top 4 of the 18 decoder layers only: the 14
