@@ -2,7 +2,9 @@
 
     python scripts/readme_results.py runs/experiments/cpu [README.md]
 
-The numbers come from RUN/results.json as written by `cofine experiment`; nothing is typed in.
+The numbers come from RUN/results.json as written by `cofine experiment`; nothing is typed in. The block
+is short on purpose: the command, date and machine, and the run's Table 1 (with its paired bootstrap line)
+with the paper's UA and Ours rows. The other tables and the comparison with the paper are in RUN/REPORT.md.
 """
 
 from __future__ import annotations
@@ -15,47 +17,48 @@ from cofine.experiments.analysis import Analysis
 from cofine.experiments.paper_reference import PAPER_NOTE, paper_table1
 from cofine.experiments.report import wall_clock
 from cofine.experiments.tables import render_table
-from cofine.experiments.verdict import render_comparison
 from cofine.io import atomic_write_text, read_json_object
 
 README_BEGIN = "<!-- results:begin -->"
 README_END = "<!-- results:end -->"
 
 
-def render_readme_results(results: dict, run_dir: str) -> str:
-    """The README's results block: the run's Table 1 with its provenance, next to the paper's Table 1.
+PAPER_ROWS = ("UA", "Ours (λ=0.1)")  # the paper's Table 1 rows appended to the run's, labelled "Paper: ..."
 
-    Everything here comes from ``results`` (the run's results.json) so the README never holds typed-in
-    numbers; ``scripts/readme_results.py`` writes it between ``README_BEGIN`` and ``README_END``.
+
+def with_paper_rows(table1: str) -> str:
+    """``table1`` (``render_table``'s Markdown) with the paper's UA and Ours rows after its last row."""
+    paper = {r.split("|")[1].strip(): r for r in paper_table1().splitlines()[2:]}
+    rows = [paper[label].replace(f"| {label} |", f"| Paper: {label} |", 1) for label in PAPER_ROWS]
+    lines = table1.rstrip("\n").splitlines()
+    last = max(i for i, line in enumerate(lines) if line.startswith("| "))
+    return "\n".join(lines[: last + 1] + rows + lines[last + 1 :])
+
+
+def render_readme_results(results: dict, run_dir: str) -> str:
+    """The README's results block: the run's command, date and machine, and its Table 1 with the paper's
+    UA and Ours rows.
+
+    Everything here comes from ``results`` (the run's results.json) or, for the paper rows, from
+    ``cofine.experiments.paper_reference``, so the README never holds typed-in numbers;
+    ``scripts/readme_results.py`` writes it between ``README_BEGIN`` and ``README_END``.
     """
     cfg, info = results["config"], results["run"]
-    d = cfg["data"]
-    total_s = sum(v["elapsed_s"] for v in info["subruns"].values())
-    wall_s, ran, last_date = wall_clock(info)
+    _, _, last_date = wall_clock(info)
     rebuilt = f"; tables rebuilt from its scores on {info['date']}" if info["date"] != last_date else ""
+    table1 = render_table("table1", Analysis.from_json(results).tables["table1"], cfg["eval"]["coverage"],
+                          cfg["data"]["n_val"])
     return "\n".join(
         [
             README_BEGIN,
             f"<!-- written by `python scripts/readme_results.py {run_dir}` from {run_dir}/results.json; "
             "do not edit by hand -->",
+            f"- `{info['command']}`, {last_date}{rebuilt}; machine: {info['machine']}",
             "",
-            f"- command: `{info['command']}`",
-            f"- date: {last_date}{rebuilt}; machine: {info['machine']}",
-            f"- model: `{info['model_identity']}`; prompt style `{cfg['style']}`; D train {d['n_train']} / cal "
-            f"{d['n_cal']} / val {d['n_val']} scenarios, D′ {d['n_ood']}; seeds {cfg['methods']['seeds']}",
-            f"- compute: {total_s / 60:.0f} min summed over {info['n_subruns']} sub-runs, "
-            f"{cfg.get('runtime', {}).get('parallel', 1)} at a time; {wall_s / 60:.0f} min wall clock over the "
-            f"{ran} invocation(s) that ran sub-runs; all four tables, plots and per-family numbers in "
-            f"`{run_dir}/REPORT.md`",
+            with_paper_rows(table1),
             "",
-            render_table("table1", Analysis.from_json(results).tables["table1"], cfg["eval"]["coverage"], d["n_val"]),
-            "The paper's Table 1 (published numbers, not computed here):",
-            "",
-            paper_table1(),
-            "",
-            f"_{PAPER_NOTE}_",
-            "",
-            render_comparison(results),
+            f"_Paper rows (relative change and bold against the paper's UA), not computed here: "
+            f"{PAPER_NOTE[0].lower()}{PAPER_NOTE[1:]}_",
             README_END,
         ]
     )

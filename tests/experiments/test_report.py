@@ -119,9 +119,8 @@ def test_readme_block_comes_from_results_and_replaces_only_the_block():
     block = render_readme_results(res, "runs/x")
     assert block.startswith(README_BEGIN) and block.endswith(README_END)
     assert "cofine experiment t" in block and "test box" in block and "2026-01-01" in block
-    # compute line: summed sub-run time (1.5 + 3.0 s), how many at a time, wall clock (no history: this run's)
-    assert "0 min summed over 2 sub-runs, 1 at a time; 0 min wall clock over the 1 invocation(s)" in block
-    # with a history: the wall clock of the invocations that ran sub-runs, not of a later re-analysis
+    assert "min summed" not in block and "Where the effect agrees" not in block  # those are in REPORT.md
+    # with a history: the date of the last invocation that ran sub-runs, not of a later re-analysis
     res["run"]["invocations"] = [
         {"date": "2026-01-01T00:00:00+00:00", "elapsed_s": 3000.0, "n_ran": 2},
         {"date": "2026-01-02T00:00:00+00:00", "elapsed_s": 600.0, "n_ran": 1},
@@ -129,12 +128,9 @@ def test_readme_block_comes_from_results_and_replaces_only_the_block():
     ]
     res["run"]["date"] = "2026-01-03T00:00:00+00:00"
     hist = render_readme_results(res, "runs/x")
-    assert "60 min wall clock over the 2 invocation(s) that ran sub-runs" in hist
-    assert "date: 2026-01-02T00:00:00+00:00; tables rebuilt from its scores on 2026-01-03" in hist
-    # the comparison with the paper is computed, not typed: Ours' help 0.1 < UA's 0.2 in the hand-made results
-    assert "CoFine asks for help less often: CoFine's help rate 10.0 % against UA's 20.0 %, −50.00 %" in block
+    assert "`cofine experiment t`, 2026-01-02T00:00:00+00:00; tables rebuilt from its scores on 2026-01-03" in hist
     # Ours' help rate 0.1 and UA's 0.2 from the hand-made results, and the paper's UA row, are both there.
-    assert "10.0%" in block and "20.0%" in block and "| UA | 1.138 | 12.7%" in block
+    assert "10.0%" in block and "20.0%" in block and "| Paper: UA | 1.138 | 12.7%" in block
     readme = f"# T\n\nintro\n\n{README_BEGIN}\nold numbers\n{README_END}\n\nafter\n"
     new = replace_readme_block(readme, block)
     assert "old numbers" not in new and new.startswith("# T\n\nintro\n\n") and new.endswith("\n\nafter\n")

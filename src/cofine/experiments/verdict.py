@@ -183,7 +183,7 @@ def compare_with_paper(results: dict, analysis: Analysis | None = None) -> tuple
 
 
 def render_comparison(results: dict, analysis: Analysis | None = None) -> str:
-    """Markdown: the two lists (agrees / does not) and the diagnosis, for the README block and REPORT.md."""
+    """Markdown: the two lists (agrees / does not) and the diagnosis, for REPORT.md."""
     agree, differ, why = compare_with_paper(results, analysis)
     none = ["- nothing of the checks in `cofine.experiments.verdict`."]
     lines = ["Where the effect agrees with the paper (computed from this run's results.json):", ""]
