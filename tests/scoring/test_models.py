@@ -26,7 +26,13 @@ GEMMA_OPTION_IDS = [236771, 236770, 236778, 236800, 236812, 236810]  # "0".."5"
 
 
 def test_real_tokenizer_option_ids(tokenizer):
-    assert check_option_tokens(tokenizer, " ").tolist() == GEMMA_OPTION_IDS
+    answers = check_option_tokens(tokenizer, " ")
+    assert answers["digits"].ids[:6].tolist() == GEMMA_OPTION_IDS and answers["digits"].prefix == " "
+    # Gemma merges a capital with the space before it (" A" is one token): letters are read after the prompt
+    letters = answers["letters"]
+    assert letters.prefix == "" and len(letters.ids) == 26 and len(set(letters.ids.tolist())) == 26
+    assert tokenizer.convert_ids_to_tokens(letters.ids[:2].tolist()) == ["\u2581A", "\u2581B"]
+    assert set(check_option_tokens(tokenizer, " ", max_options=10)) == {"digits"}
 
 
 class SplitDigitTokenizer:
@@ -46,9 +52,25 @@ class SplitDigitTokenizer:
 
 def test_option_token_check_fails_when_a_digit_is_not_one_token(tokenizer):
     with pytest.raises(
-        CofineError, match="split-digit-test-tokenizer does not encode option '3' as one token"
+        CofineError, match="split-digit-test-tokenizer does not encode option label '3' as one token"
     ):
         check_option_tokens(SplitDigitTokenizer(tokenizer), " ")
+
+
+class SplitLetterTokenizer(SplitDigitTokenizer):
+    """Encodes the label "Q" as two tokens wherever it stands."""
+
+    name_or_path = "split-letter-test-tokenizer"
+
+    def __call__(self, text):
+        ids = list(self.inner(text.replace("Q", ""))["input_ids"])
+        return {"input_ids": ids + [1000, 1001] if text.endswith("Q") else ids}
+
+
+def test_a_letter_that_is_not_one_token_is_named_and_digits_alone_still_load(tokenizer):
+    with pytest.raises(CofineError, match="label 'Q' as one token.*max_options=10"):
+        check_option_tokens(SplitLetterTokenizer(tokenizer), " ")
+    assert set(check_option_tokens(SplitLetterTokenizer(tokenizer), " ", max_options=10)) == {"digits"}
 
 
 def test_option_token_check_fails_through_load_model(monkeypatch, tokenizer):

@@ -142,7 +142,7 @@ def test_schema_2_reads_rows_of_their_own_width_nan_padded(tmp_path):
         ({**RAGGED, "probs": [[1.0], *RAGGED["probs"][1:]]}, "row 0 has 1 options"),
         ({**RAGGED, "actions": [2, 3, 0]}, "step 0 is 2, outside its 2 options 0..1"),
         ({**RAGGED, "options": [["a"], ["a", "b", "c", "d"], list("abcdef")]}, "one per probability"),
-        ({**RAGGED, "probs": [[0.5, 0.5], [0.25] * 4, [1 / 37] * 37]}, "37 options, expected 2..36"),
+        ({**RAGGED, "probs": [[0.5, 0.5], [0.25] * 4, [1 / 27] * 27]}, "27 options, expected 2..26"),
         ({**RAGGED, "probs": [[0.5, [0.5]], *RAGGED["probs"][1:]]}, "numbers only"),
     ],
 )

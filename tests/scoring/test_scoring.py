@@ -167,3 +167,54 @@ def test_compiled_scorer_matches_eager(tokenizer, tiny):
     got = Scorer(compiled, progress=False, compile=True).score_prompts(PROMPTS)
     assert all(getattr(layer, "_cofine_compiled", False) for layer in compiled.model.model.layers)
     np.testing.assert_allclose(got, Scorer(tiny, progress=False).score_prompts(PROMPTS), atol=1e-5)
+
+
+MIXED_K = [2, 4, 6, 17, 4]  # one batch of steps with different numbers of options, letters for 17
+
+
+@pytest.mark.parametrize("prefix_split", [0, 1])
+def test_scorer_scores_each_prompt_over_its_own_options(tiny, tmp_path, prefix_split):
+    """Rows of K = 2, 4, 6, 17 in one batch: each row equals its prompt alone through the full model over
+    its own labels (digits after " ", letters after the prompt), NaN after its K; the cache keeps K."""
+    from cofine.labels import labels_for
+
+    want = []
+    for p, k in zip(PROMPTS, MIXED_K, strict=True):
+        seq = encode_prompts(tiny.tokenizer, [p], tiny.prefix_for(k))
+        want.append(torch.softmax(full_forward_option_logits(tiny.model, seq, tiny.ids_for(k))[0], -1).numpy())
+    assert len(labels_for(17)) == 17 and labels_for(17)[-1] == "Q" and tiny.prefix_for(17) == ""
+    cache = tmp_path / "cache"
+    scorer = Scorer(tiny, batch_size=8, progress=False, cache_dir=str(cache), prefix_split=prefix_split,
+                    prefix_dir=str(tmp_path / "prefix") if prefix_split else None)
+    got = scorer.score_prompts(PROMPTS, num_options=MIXED_K)
+    assert got.shape == (5, 17)
+    for i, k in enumerate(MIXED_K):
+        np.testing.assert_allclose(got[i, :k], want[i], atol=2e-5)
+        assert np.isnan(got[i, k:]).all()
+    again = Scorer(tiny, batch_size=2, progress=False, cache_dir=str(cache), prefix_split=prefix_split,
+                   prefix_dir=str(tmp_path / "prefix") if prefix_split else None)
+    np.testing.assert_array_equal(again.score_prompts(PROMPTS, num_options=MIXED_K), got)  # from the cache
+    six = again.score_prompts(PROMPTS, num_options=6)  # the same text asked with six options is another key
+    assert six.shape == (5, 6) and not np.isnan(six).any()
+
+
+def test_score_episodes_gives_each_episode_its_own_width(tiny):
+    from cofine.episodes import Episode, Step
+    from cofine.labels import labels_for
+
+    eps = [Episode("a", "g", tuple(Step(p, labels_for(k), 0) for p, k in zip(PROMPTS[:3], (2, 17, 4), strict=True))),
+           Episode("b", "g", (Step(PROMPTS[3], labels_for(4), 3),))]
+    tables = Scorer(tiny, progress=False).score_episodes(eps)
+    assert [t.shape for t in tables] == [(3, 17), (1, 4)]
+    assert np.isnan(tables[0][0, 2:]).all() and not np.isnan(tables[1]).any()
+    np.testing.assert_allclose(np.nansum(tables[0], axis=1), 1.0, atol=1e-5)
+
+
+def test_a_k_beyond_the_loaded_labels_is_one_clear_error(tiny):
+    import dataclasses as dc
+
+    digits_only = dc.replace(tiny, answers={"digits": tiny.answers["digits"]})
+    with pytest.raises(CofineError, match="max_options=12 or more"):
+        Scorer(digits_only, progress=False).score_prompts(PROMPTS[:1], num_options=12)
+    with pytest.raises(CofineError, match="at least 2 options"):
+        Scorer(tiny, progress=False).score_prompts(PROMPTS[:1], num_options=1)

@@ -13,8 +13,8 @@ from pathlib import Path
 
 import torch
 
-from cofine.actions import OPTION_TEXTS
 from cofine.errors import CofineError
+from cofine.labels import ALPHABETS, alphabet_of, check_num_options
 from cofine.scoring.adapter_file import ADAPTER_META, adapter_identity
 from cofine.scoring.device import DTYPE_NAMES, resolve_device, resolve_dtype
 from cofine.scoring.gguf import embedded_dir, embedded_identity
@@ -23,6 +23,17 @@ from cofine.scoring.tiny import build_tiny, is_tiny_model, parse_tiny
 EMBEDDED = "embedded"
 # the prompt contract (docs/contracts.md) ends every prompt with this text
 PROBE_PROMPT = "Your next action (choose number):\nAction:"
+
+
+@dataclass(frozen=True)
+class AnswerTokens:
+    """Where one alphabet's answer is read: the text after the prompt, and the token id of each label there."""
+
+    prefix: str
+    ids: torch.Tensor  # (L,)
+
+    def to(self, device) -> AnswerTokens:
+        return AnswerTokens(self.prefix, self.ids.to(device))
 
 
 @dataclass
@@ -35,7 +46,7 @@ class LoadedModel:
     adapter_identity: str | None
     device: torch.device
     dtype: torch.dtype
-    option_ids: torch.Tensor  # (6,) token ids of "0".."5" after the answer prefix
+    answers: dict[str, AnswerTokens]  # per alphabet ("digits", "letters"): where the answer is read and its ids
     answer_prefix: str = " "
     max_length: int = 32768  # the model's context length (max_position_embeddings)
     meta: dict = field(default_factory=dict)
@@ -43,6 +54,28 @@ class LoadedModel:
     @property
     def dtype_name(self) -> str:
         return DTYPE_NAMES.get(self.dtype, str(self.dtype))
+
+    def _answer(self, k: int) -> AnswerTokens:
+        alphabet = alphabet_of(k)
+        if alphabet not in self.answers:
+            raise CofineError(
+                f"a step has {k} options, labelled by {alphabet}, but this model was loaded with "
+                f"max_options={max(len(a.ids) for a in self.answers.values())}; load it with max_options={k} or more"
+            )
+        return self.answers[alphabet]
+
+    def ids_for(self, k: int) -> torch.Tensor:
+        """(k,) token ids of the labels of a step with k options (``cofine.labels.labels_for(k)``)."""
+        return self._answer(k).ids[:k]
+
+    def prefix_for(self, k: int) -> str:
+        """What follows the prompt before the answer label of a step with k options."""
+        return self._answer(k).prefix
+
+    @property
+    def option_ids(self) -> torch.Tensor:
+        """(6,) token ids of "0".."5": the six options of BabyAI and minicity."""
+        return self.ids_for(6)
 
 
 @functools.cache
@@ -84,27 +117,55 @@ def _looks_like_path(model: str) -> bool:
 # ---------------------------------------------------------------- option tokens
 
 
-def check_option_tokens(tokenizer, answer_prefix: str = " ", probe: str = PROBE_PROMPT) -> torch.Tensor:
-    """Token ids (6,) of the options "0".."5", checking each is exactly one token after the prefix.
+def _label_ids(tokenizer, probe: str, answer_prefix: str, labels: tuple[str, ...]) -> AnswerTokens | str:
+    """The answer position of ``labels`` and their ids there, or the first label that is not one token.
+
+    The position is after ``prompt + answer_prefix`` where every label is one more token there (digits in
+    Gemma: " " then "7"); else after ``prompt`` where ``answer_prefix + label`` is one token for every label
+    (letters in Gemma: " A" is one token).
+    """
+    bad = (-1, labels[0])  # (labels that passed, the label that failed) of the position that got furthest
+    for enc_prefix in dict.fromkeys((answer_prefix, "")):  # an empty answer prefix has one position only
+        base = list(tokenizer(probe + enc_prefix)["input_ids"])
+        ids: list[int] = []
+        for d in labels:
+            full = list(tokenizer(probe + answer_prefix + d)["input_ids"])
+            if len(full) != len(base) + 1 or full[: len(base)] != base:
+                bad = max(bad, (len(ids), d))
+                break
+            ids.append(full[-1])
+        else:
+            if len(set(ids)) == len(ids):
+                return AnswerTokens(enc_prefix, torch.tensor(ids, dtype=torch.long))
+            bad = max(bad, (len(ids) - 1, f"{labels[0]}..{labels[-1]} (two labels share one token)"))
+    return bad[1]
+
+
+def check_option_tokens(
+    tokenizer, answer_prefix: str = " ", probe: str = PROBE_PROMPT, max_options: int = 26
+) -> dict[str, AnswerTokens]:
+    """Per alphabet the steps up to ``max_options`` options need, where its labels are read and their ids.
 
     g(a | ℓ) (paper eq. 1) is read off the next-token logits at the answer position, which is only
-    sound when ``tok(prompt + prefix + d) == tok(prompt + prefix) + [one token]`` for every option d.
+    sound when every label of a step is exactly one token there; a label that is not raises a CofineError
+    naming it.
     """
     name = getattr(tokenizer, "name_or_path", None) or type(tokenizer).__name__
-    base = list(tokenizer(probe + answer_prefix)["input_ids"])
-    ids: list[int] = []
-    for d in OPTION_TEXTS:
-        full = list(tokenizer(probe + answer_prefix + d)["input_ids"])
-        if len(full) != len(base) + 1 or full[: len(base)] != base:
+    check_num_options(max_options, "max_options")
+    out: dict[str, AnswerTokens] = {}
+    for alphabet in dict.fromkeys(alphabet_of(k) for k in range(2, max_options + 1)):
+        labels = ALPHABETS[alphabet]
+        got = _label_ids(tokenizer, probe, answer_prefix, labels)
+        if isinstance(got, str):
             raise CofineError(
-                f"tokenizer {name} does not encode option {d!r} as one token after the answer prefix "
-                f"{answer_prefix!r} ({base[-3:]} -> {full[-4:]}); use a model whose tokenizer has single-token "
-                "digits (e.g. Gemma, Llama 3, Qwen)"
+                f"tokenizer {name} does not encode option label {got!r} as one token after the answer prefix "
+                f"{answer_prefix!r}; load the model with max_options=10 (digits only)"
+                if alphabet == "letters" else
+                f"tokenizer {name} does not encode option label {got!r} as one token after the answer prefix "
+                f"{answer_prefix!r}; use a model whose tokenizer has single-token digits (e.g. Gemma, Llama 3, Qwen)"
             )
-        ids.append(full[-1])
-    if len(set(ids)) != len(ids):
-        raise CofineError(f"tokenizer {name} maps two options to the same token {ids}; use another model")
-    return torch.tensor(ids, dtype=torch.long)
+        out[alphabet] = got
+    return out
 
 
 # ---------------------------------------------------------------- adapters
@@ -233,30 +294,79 @@ def check_model(model: str | None = None) -> str:
     return _checked_source(model)[0].identity
 
 
-def _checked_source(model: str | None, answer_prefix: str = " ") -> tuple[_Source, torch.Tensor]:
-    """``model``'s source (config and tokenizer read, weights not) and its option token ids."""
+def _checked_source(
+    model: str | None, answer_prefix: str = " ", max_options: int = 26
+) -> tuple[_Source, dict[str, AnswerTokens]]:
+    """``model``'s source (config and tokenizer read, weights not) and its answer tokens."""
     src = _source(EMBEDDED if model in (None, "", EMBEDDED) else model)
-    return src, check_option_tokens(src.tokenizer, answer_prefix)
+    return src, check_option_tokens(src.tokenizer, answer_prefix, max_options=max_options)
+
+
+def _fingerprint_module(net: torch.nn.Module) -> str:
+    """A cheap fingerprint of a model object's weights: each parameter's name, shape and first values."""
+    h = hashlib.sha256()
+    with torch.no_grad():
+        for name, p in net.named_parameters():
+            head = p.detach().reshape(-1)[:64].float().cpu().numpy().tobytes()
+            h.update(f"{name}:{tuple(p.shape)}".encode() + head)
+    return h.hexdigest()[:12]
+
+
+def wrap_model(
+    model: torch.nn.Module,
+    tokenizer,
+    *,
+    answer_prefix: str = " ",
+    max_options: int = 26,
+    identity: str | None = None,
+) -> LoadedModel:
+    """A model object one has in hand (a ``PreTrainedModel`` or a ``PeftModel``) ready for scoring, as it is.
+
+    Its device and dtype stay as they are. ``identity`` names it in results files and cache keys; by
+    default ``object:<name_or_path>@<weights fingerprint>`` (a LoRA adapter's weights included).
+    """
+    if not isinstance(model, torch.nn.Module) or not hasattr(model, "get_output_embeddings"):
+        raise CofineError(
+            f"model must be a causal language model object (PreTrainedModel or PeftModel), got {type(model).__name__}"
+        )
+    if tokenizer is None:
+        raise CofineError("a model object needs its tokenizer: pass tokenizer=AutoTokenizer.from_pretrained(...)")
+    answers = check_option_tokens(tokenizer, answer_prefix, max_options=max_options)
+    param = next(model.parameters())
+    name = getattr(getattr(model, "config", None), "_name_or_path", None) or type(model).__name__
+    ident = identity or f"object:{name}@{_fingerprint_module(model)}"
+    max_len = int(getattr(getattr(model, "config", None), "max_position_embeddings", 0) or 32768)
+    answers = {k: a.to(param.device) for k, a in answers.items()}
+    return LoadedModel(model, tokenizer, ident, None, param.device, param.dtype, answers, answer_prefix, max_len, {})
 
 
 def load_model(
-    model: str | None = None,
+    model: str | torch.nn.Module | None = None,
     adapter: str | None = None,
     device: str | None = None,
     dtype: str | None = None,
     *,
     merge_adapter: bool = True,
     answer_prefix: str = " ",
+    tokenizer=None,
+    max_options: int = 26,
 ) -> LoadedModel:
-    """Load g for option scoring: ``None``/"embedded", "tiny[:SEED]", a local folder or a HF id.
+    """Load g for option scoring: ``None``/"embedded", "tiny[:SEED]", a local folder, a HF id, or a model object.
 
     Weights are loaded in fp32, the adapter (if any) is applied and merged, and the result is cast to
     the resolved dtype (bf16 on bf16-capable CPUs/GPUs). Pass ``dtype="fp32"`` for fp32 master weights
     (training); ``merge_adapter=False`` keeps a trainable ``PeftModel`` (adapter weights stay fp32).
-    Bad input (missing path, fp16 Gemma, multi-token options, foreign adapter) fails before weights load.
+    A model object (``PreTrainedModel`` or ``PeftModel``) is used as it is, with ``tokenizer``
+    (:func:`wrap_model`). Steps may offer up to ``max_options`` options; their labels
+    (``cofine.labels``) must each be one token. Bad input (missing path, fp16 Gemma, a label that is not
+    one token, foreign adapter) fails before weights load.
     """
+    if isinstance(model, torch.nn.Module):
+        if adapter is not None:
+            raise CofineError("adapter= applies to a model loaded by name; apply it to the object yourself (peft)")
+        return wrap_model(model, tokenizer, answer_prefix=answer_prefix, max_options=max_options)
     dev = resolve_device(device)
-    src, option_ids = _checked_source(model, answer_prefix)
+    src, answers = _checked_source(model, answer_prefix, max_options)
     torch_dtype = resolve_dtype(dtype, dev, src.model_type)
     adapter_path = _check_adapter(adapter, src.identity) if adapter else None
     net = src.build()
@@ -278,7 +388,7 @@ def load_model(
         adapter_id,
         dev,
         torch_dtype,
-        option_ids.to(dev),
+        {k: a.to(dev) for k, a in answers.items()},
         answer_prefix,
         max_len,
         meta,

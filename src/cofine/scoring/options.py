@@ -1,9 +1,10 @@
-"""g(a | ℓ): the six option-token logits at the answer position (paper §2, eq. 1).
+"""g(a | ℓ): the option-token logits at the answer position (paper §2, eq. 1).
 
 ``option_logits`` runs the decoder body once, takes the hidden state at each row's last real token
-and multiplies it only by the LM-head rows of the option tokens "0".."5" — (B, 6) instead of the
+and multiplies it only by the LM-head rows of the option tokens (e.g. "0".."5") — (B, K) instead of the
 (B, T, |V|) full-vocabulary logits (|V| = 262,144 for Gemma 3). It is differentiable, so the
-fine-tuning losses (Alg. 2) use it too.
+fine-tuning losses (Alg. 2) use it too. Rows may offer different options: ``option_ids`` is then
+(B, K) with ``OPTION_PAD`` after a row's own options, and those logits are −inf (``row_option_ids``).
 """
 
 from __future__ import annotations
@@ -13,6 +14,8 @@ from collections.abc import Sequence
 import torch
 
 from cofine.errors import CofineError
+
+OPTION_PAD = -1  # in a (B, K) option_ids: no option here (the row has fewer than K)
 
 
 def _decoder_and_head(model: torch.nn.Module) -> tuple[torch.nn.Module, torch.nn.Module]:
@@ -44,12 +47,17 @@ def option_logits(
 def answer_logits(
     model: torch.nn.Module, hidden: torch.Tensor, attention_mask: torch.Tensor, option_ids: torch.Tensor
 ) -> torch.Tensor:
-    """(B, K) option logits from the decoder's last hidden state (B, T, H) at each row's last real token."""
+    """(B, K) option logits from the decoder's last hidden state (B, T, H) at each row's last real token.
+
+    ``option_ids`` (K,) are every row's options; (B, K) gives each row its own, −inf at ``OPTION_PAD``.
+    """
     _, head = _decoder_and_head(model)
     positions = torch.arange(hidden.shape[1], device=hidden.device)  # (T,)
     last = (attention_mask.to(hidden.device, torch.long) * positions).argmax(dim=1)  # (B,) last real token
     h_last = hidden[torch.arange(hidden.shape[0], device=hidden.device), last]  # (B, H)
     option_ids = option_ids.to(h_last.device)
+    if option_ids.ndim == 2:
+        return _row_logits(model, head, h_last, option_ids)
     if type(head) is torch.nn.Linear:
         weight = head.weight[option_ids]  # (K, H)
         bias = head.bias[option_ids] if head.bias is not None else None  # (K,)
@@ -62,11 +70,44 @@ def answer_logits(
     return logits
 
 
-def encode_prompts(tokenizer, prompts: Sequence[str], answer_prefix: str = " ") -> list[list[int]]:
-    """Token ids of ``prompt + answer_prefix`` for each prompt (the tokenizer adds BOS)."""
+def _row_logits(model, head, h_last: torch.Tensor, option_ids: torch.Tensor) -> torch.Tensor:
+    """(B, K) logits of each row's own option ids (B, K); −inf where a row has no option."""
+    present = option_ids != OPTION_PAD  # (B, K)
+    ids = option_ids.clamp_min(0)  # (B, K)
+    if type(head) is torch.nn.Linear:
+        weight = head.weight[ids].to(h_last.dtype)  # (B, K, H)
+        logits = torch.einsum("bh,bkh->bk", h_last, weight)  # (B, K)
+        if head.bias is not None:
+            logits = logits + head.bias[ids].to(logits.dtype)
+    else:
+        logits = head(h_last).gather(1, ids)  # (B, K)
+    cap = getattr(getattr(model, "config", None), "final_logit_softcapping", None)
+    if cap:
+        logits = torch.tanh(logits / cap) * cap
+    return logits.masked_fill(~present, float("-inf"))
+
+
+def row_option_ids(loaded, ks: Sequence[int]) -> torch.Tensor:
+    """The option ids of rows with ``ks`` options: (K,) when every row has the same K (one shared head
+    slice), else (B, max K) padded with ``OPTION_PAD``. ``loaded`` is a ``LoadedModel``."""
+    if len(set(ks)) == 1:
+        return loaded.ids_for(ks[0])
+    width = max(ks)
+    out = torch.full((len(ks), width), OPTION_PAD, dtype=torch.long)  # (B, K)
+    for r, k in enumerate(ks):
+        out[r, :k] = loaded.ids_for(k).cpu()
+    return out
+
+
+def encode_prompts(
+    tokenizer, prompts: Sequence[str], answer_prefix: str | Sequence[str] = " "
+) -> list[list[int]]:
+    """Token ids of ``prompt + answer_prefix`` for each prompt (the tokenizer adds BOS); a sequence of
+    prefixes gives each prompt its own (``LoadedModel.prefix_for`` of its number of options)."""
     if not prompts:
         return []
-    enc = tokenizer([p + answer_prefix for p in prompts])["input_ids"]
+    prefixes = [answer_prefix] * len(prompts) if isinstance(answer_prefix, str) else list(answer_prefix)
+    enc = tokenizer([p + a for p, a in zip(prompts, prefixes, strict=True)])["input_ids"]
     return [list(ids) for ids in enc]
 
 

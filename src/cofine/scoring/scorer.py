@@ -1,9 +1,9 @@
 """Batched confidence scores g(· | ℓ) for many prompts (paper §2, eq. 1; input of Alg. 1 line 2).
 
 Prompts are tokenised once, sorted by length into batches (little padding), run in
-``torch.inference_mode`` through ``option_logits`` and turned into fp32 softmax probabilities over the
-six options. Under ``accelerate launch``/``torchrun`` each process scores every W-th batch of the same
-global batch plan and the rows are gathered, so every process returns the same (N, 6) array as one
+``torch.inference_mode`` through ``option_logits`` and turned into fp32 softmax probabilities over each
+prompt's K options (NaN after them where prompts of one call have different K). Under ``accelerate launch``/``torchrun`` each process scores every W-th batch of the same
+global batch plan and the rows are gathered, so every process returns the same (N, K) array as one
 process would (each prompt meets the same batch either way).
 """
 
@@ -16,6 +16,7 @@ import torch
 from tqdm.auto import tqdm
 
 from cofine.actions import NUM_ACTIONS
+from cofine.episodes import Episode
 from cofine.errors import CofineError
 from cofine.scoring.cache import ScoreCache
 from cofine.scoring.models import LoadedModel
@@ -25,6 +26,7 @@ from cofine.scoring.options import (
     length_batches,
     option_logits,
     pad_batch,
+    row_option_ids,
 )
 from cofine.scoring.prefix import (
     PrefixCache,
@@ -106,30 +108,44 @@ class Scorer:
             check_adapter_split(lm.meta.get("adapted_layers"), self.split, lm.meta.get("path", lm.adapter_identity))
         return open_prefix_cache(lm, self.split, prefix_dir)
 
-    def _run_batch(self, seqs: list[list[int]]) -> np.ndarray:
+    def _run_batch(self, seqs: list[list[int]], ks: list[int]) -> np.ndarray:
         lm = self.loaded
+        option_ids = row_option_ids(lm, ks)  # (K,) or (B, K)
         if self.prefix is None:
             ids, mask = pad_batch(seqs, self.pad_id, lm.device)  # (B, T), (B, T)
-            logits = option_logits(lm.model, ids, mask, lm.option_ids)  # (B, 6)
+            logits = option_logits(lm.model, ids, mask, option_ids)  # (B, K)
         else:
             rows = self.prefix.rows(lm.model, seqs, self.split, device=lm.device, pad_id=self.pad_id, flush=False)
             hidden, mask = pad_hidden(rows, lm.device)  # (B, T, H), (B, T)
-            logits = prefix_option_logits(lm.model, hidden, mask, lm.option_ids, self.split)  # (B, 6)
-        return torch.softmax(logits.float(), dim=-1).cpu().numpy()  # (B, 6)
+            logits = prefix_option_logits(lm.model, hidden, mask, option_ids, self.split)  # (B, K)
+        probs = torch.softmax(logits.float(), dim=-1).cpu().numpy()  # (B, K); 0 where a row has no option
+        if option_ids.ndim == 2:
+            probs[np.arange(probs.shape[1])[None, :] >= np.asarray(ks)[:, None]] = np.nan
+        return probs
 
-    def score_prompts(self, prompts: Sequence[str], labels: Sequence[str] | None = None) -> np.ndarray:
-        """g(a | ℓ) for each prompt: (N, 6) float32, rows sum to 1. ``labels`` name prompts in errors."""
+    def score_prompts(
+        self, prompts: Sequence[str], labels: Sequence[str] | None = None, num_options: Sequence[int] | int = NUM_ACTIONS
+    ) -> np.ndarray:
+        """g(a | ℓ) for each prompt over its ``num_options`` options (one K for all, or one per prompt;
+        BabyAI's six by default): (N, max K) float32, each row's K entries sum to 1, NaN after them.
+        ``labels`` name prompts in errors."""
         n = len(prompts)
-        out = np.full((n, NUM_ACTIONS), np.nan, dtype=np.float32)  # (N, 6)
+        ks = [num_options] * n if isinstance(num_options, int) else [int(k) for k in num_options]
+        if len(ks) != n:
+            raise CofineError(f"{len(ks)} option counts for {n} prompts; give one per prompt")
+        for k in set(ks):
+            self.loaded.ids_for(k)  # a K the labels cannot take fails here, naming the fix
+        out = np.full((n, max(ks, default=NUM_ACTIONS)), np.nan, dtype=np.float32)  # (N, K)
         todo = list(range(n))
         if self.cache is not None:
-            hits = {i: row for i, p in enumerate(prompts) if (row := self.cache.get(p)) is not None}
+            hits = {i: row for i, p in enumerate(prompts) if (row := self.cache.get(p, ks[i])) is not None}
             # every process must plan the same batches: use only hits that all processes see
             cached = common_keys(set(hits), self.shard)
             for i in cached:
-                out[i] = hits[i]
+                out[i, : ks[i]] = hits[i]
             todo = [i for i in range(n) if i not in cached]
-        seqs = encode_prompts(self.loaded.tokenizer, [prompts[i] for i in todo], self.loaded.answer_prefix)
+        prefixes = [self.loaded.prefix_for(ks[i]) for i in todo]
+        seqs = encode_prompts(self.loaded.tokenizer, [prompts[i] for i in todo], prefixes)
         lengths = [len(s) for s in seqs]
         check_lengths(lengths, self.loaded.max_length, [labels[i] for i in todo] if labels else None)
         batches = length_batches(lengths, self.batch_size, self.max_tokens)
@@ -145,11 +161,11 @@ class Scorer:
         try:
             with torch.inference_mode(), bar:
                 for bi, batch in enumerate(mine, 1):
-                    probs = self._run_batch([seqs[j] for j in batch])  # (B, 6)
+                    probs = self._run_batch([seqs[j] for j in batch], [ks[todo[j]] for j in batch])  # (B, K)
                     for j, row in zip(batch, probs, strict=True):
                         done[todo[j]] = row
                         if self.cache is not None:
-                            self.cache.put(prompts[todo[j]], row)
+                            self.cache.put(prompts[todo[j]], row[: ks[todo[j]]])
                     if self.cache is not None and bi % self.flush_every == 0:
                         self.cache.flush()
                     bar.update(len(batch))
@@ -159,11 +175,10 @@ class Scorer:
             if self.prefix is not None:
                 self.prefix.flush()
         for i, row in gather_rows(done, self.shard).items():
-            out[i] = row
-        if np.isnan(out).any():  # a bug, not bad input: every prompt must have been scored somewhere
-            raise RuntimeError(
-                f"{int(np.isnan(out).any(axis=1).sum())} prompts were not scored by any process"
-            )
+            out[i, : ks[i]] = row[: ks[i]]
+        unscored = np.isnan(out[np.arange(out.shape[1])[None, :] < np.asarray(ks)[:, None]])
+        if unscored.any():  # a bug, not bad input: every prompt must have been scored somewhere
+            raise RuntimeError(f"{int(unscored.sum())} option scores were not computed by any process")
         return out
 
     def score_dataset(self, records: Sequence[Mapping], style: str = "paper") -> list[np.ndarray]:
@@ -181,3 +196,16 @@ class Scorer:
         flat = self.score_prompts(prompts, labels)  # (sum H_i, 6)
         bounds = np.cumsum([0, *horizons])
         return [flat[a:b] for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
+
+    def score_episodes(self, episodes: Sequence[Episode]) -> list[np.ndarray]:
+        """Per episode, its (H_i, K_i) table g(· | ℓ(t)) over each step's options (NaN after a step's K)."""
+        prompts = [s.prompt for e in episodes for s in e.steps]
+        ks = [s.k for e in episodes for s in e.steps]
+        labels = [f"episode {e.id} step {t}" for e in episodes for t in range(e.horizon)]
+        flat = self.score_prompts(prompts, labels, ks)  # (sum H_i, max K)
+        bounds = np.cumsum([0, *(e.horizon for e in episodes)])
+        tables = []
+        for e, a, b in zip(episodes, bounds[:-1], bounds[1:], strict=True):
+            width = max(e.num_options)
+            tables.append(flat[a:b, :width])
+        return tables
