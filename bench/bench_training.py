@@ -33,12 +33,13 @@ def batches(args) -> list[tuple[list[list[int]], list[int]]]:
     import numpy as np
 
     from cofine.envs import generate_dataset
+    from cofine.prompts import episodes_from_records
     from cofine.scoring import embedded_tokenizer, encode_prompts
     from cofine.training.data import build_pairs, epoch_batches
 
     recs, _ = generate_dataset("babyai", "train", args.scenarios, seed=args.seed, workers=1, progress=False)
     tok = embedded_tokenizer()
-    pairs = build_pairs(recs, args.style, lambda ps: encode_prompts(tok, ps, " "))
+    pairs = build_pairs(episodes_from_records(recs, args.style), lambda ps, ks: encode_prompts(tok, ps, " "))
     idx = epoch_batches(np.arange(len(pairs)), args.steps + args.warmup, args.batch_size, args.seed, 1)
     return [([pairs.input_ids[i] for i in row], [int(pairs.targets[i]) for i in row]) for row in idx]
 

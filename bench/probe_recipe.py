@@ -22,6 +22,7 @@ import torch
 from torch import nn
 
 from cofine.envs import generate_dataset
+from cofine.prompts import episodes_from_records
 from cofine.scoring import encode_prompts, load_model, pad_batch
 from cofine.training.data import build_pairs
 
@@ -54,7 +55,7 @@ L = len(dec.layers)
 
 def prompts(split, n, seed):
     recs, _ = generate_dataset("babyai", split, n, seed=seed, workers=1, progress=False)
-    return build_pairs(recs, a.style, lambda ps: encode_prompts(loaded.tokenizer, ps, " "))
+    return build_pairs(episodes_from_records(recs, a.style), lambda ps, ks: encode_prompts(loaded.tokenizer, ps, " "))
 
 
 tr = prompts("train", a.ntrain, 0)

@@ -171,3 +171,28 @@ def test_bf16_logits_are_computed_in_fp32():
     z = logits_of(TABLE).bfloat16()
     loss, _ = CrossEntropy()(z, torch.tensor(TARGETS), DELTA)
     assert loss.dtype == torch.float32
+
+
+@pytest.mark.parametrize("method", ["ua", "cofine", "ui"])
+def test_a_batch_of_mixed_k_equals_each_row_at_its_own_width(method):
+    """K = 2, 4, 6, 17 in one batch (−inf after a row's K): the loss, its gradient and the set statistics
+    equal the mean of each row computed alone over its own options; at δ = 0 a set holds exactly K."""
+    ks = [2, 4, 6, 17]
+    gen = torch.Generator().manual_seed(0)
+    rows = [torch.randn(k, generator=gen) for k in ks]
+    targets = torch.tensor([1, 3, 0, 16])
+    loss = make_loss(method, lam=None if method == "ua" else 0.5)
+    padded = torch.full((4, 17), float("-inf"))
+    for r, x in enumerate(rows):
+        padded[r, : len(x)] = x
+    padded.requires_grad_(True)
+    for delta in (0.0, 0.15):
+        total, terms = loss(padded, targets, delta)
+        alone = [loss(x[None, :].clone().requires_grad_(True), targets[r : r + 1], delta) for r, x in enumerate(rows)]
+        torch.testing.assert_close(total, torch.stack([a[0] for a in alone]).mean())
+        for key in ("set_size", "in_set", "singleton", "acc"):
+            torch.testing.assert_close(terms[key], torch.stack([a[1][key] for a in alone]).mean())
+        if delta == 0.0:
+            assert float(terms["set_size"]) == sum(ks) / 4  # every offered option, and no other
+    (grad,) = torch.autograd.grad(loss(padded, targets, 0.15)[0], padded)
+    assert torch.isfinite(grad).all() and (grad[0, 2:] == 0).all()  # no gradient to options a row lacks

@@ -8,6 +8,7 @@ pytestmark = pytest.mark.model
 
 def test_one_step_on_the_embedded_model_moves_only_the_adapter():
     from cofine.envs import generate_dataset
+    from cofine.prompts import episodes_from_records
     from cofine.scoring import encode_prompts, load_model, pad_batch
     from cofine.training.data import build_pairs
     from cofine.training.lora import OptionHead, add_lora, autocast, trainable_state
@@ -16,7 +17,7 @@ def test_one_step_on_the_embedded_model_moves_only_the_adapter():
     recs, _ = generate_dataset("babyai", "train", 2, seed=5, workers=1, progress=False)
     loaded = load_model(None)
     model = add_lora(loaded.model, 16, 128, 0.0, ["q_proj", "k_proj", "v_proj", "o_proj"], seed=0)
-    pairs = build_pairs(recs, "compact", lambda ps: encode_prompts(loaded.tokenizer, ps, loaded.answer_prefix))
+    pairs = build_pairs(episodes_from_records(recs, "compact"), lambda ps, ks: encode_prompts(loaded.tokenizer, ps, loaded.answer_prefix))
     ids, mask = pad_batch(pairs.input_ids[:4], loaded.tokenizer.pad_token_id)  # (4, T)
     y = torch.as_tensor(pairs.targets[:4])
     head = OptionHead(model, loaded.option_ids)

@@ -21,12 +21,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     p = subparsers.add_parser(
         "score",
-        help="score every step of a scenario dataset with the LLM (g(a|l) over the six options)",
-        description="Writes per-step softmax probabilities over the option tokens 0..5 at the answer position "
+        help="score every step of a scenario dataset or episodes file with the LLM (g(a|l) over its options)",
+        description="Writes per-step softmax probabilities over each step's option labels at the answer position "
         "(docs/contracts.md, scores file). Shards across processes under `accelerate launch`.",
     )
     p.add_argument(
-        "dataset", metavar="DATASET", help="scenario dataset (JSON Lines from `cofine data generate`)"
+        "dataset", metavar="DATASET",
+        help="scenario dataset (`cofine data generate`) or episodes file (docs/contracts.md, 'Episodes')",
     )
     p.add_argument("--out", required=True, metavar="SCORES", help="scores file to write (JSON Lines)")
     p.add_argument(
@@ -56,17 +57,20 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from cofine.envs.dataset_file import read_dataset
+    from cofine.episodes import is_episodes_file, read_episodes
     from cofine.locks import lock_output
     from cofine.prompts import check_style
     from cofine.scores_file import write_scores
     from cofine.scoring import Scorer, Shard, load_model, score_rows, scores_header
+    from cofine.scoring.results import episode_rows
     from cofine.scoring.shard import barrier, device_for
 
     out = check_output_file(args.out, "--out", args.overwrite, inputs=[args.dataset])
     if args.max_tokens is not None and args.max_tokens < 1:
         raise CofineError(f"--max-tokens {args.max_tokens} must be at least 1 (padded tokens per batch)")
     check_style(args.style)
-    records = read_dataset(args.dataset)
+    episodes = read_episodes(args.dataset) if is_episodes_file(args.dataset) else None
+    records = read_dataset(args.dataset) if episodes is None else None
     lock_output(out)  # one writer of --out and of its resume cache (rank 0 only under a launcher)
     shard = Shard.from_env()
     loaded = load_model(args.model, args.adapter, args.device or device_for(shard), args.dtype)
@@ -81,11 +85,11 @@ def run(args: argparse.Namespace) -> int:
         compile=args.compile,
     )
     t0 = time.perf_counter()
-    probs = scorer.score_dataset(records, args.style)
+    probs = scorer.score_dataset(records, args.style) if episodes is None else scorer.score_episodes(episodes)
     elapsed = time.perf_counter() - t0
     if shard.is_main:
-        header = scores_header(loaded, args.style, args.dataset)
-        rows = score_rows(records, probs)
+        header = scores_header(loaded, args.style if episodes is None else None, args.dataset)
+        rows = score_rows(records, probs) if episodes is None else episode_rows(episodes, probs)
         write_scores(out, header, rows, overwrite=args.overwrite)
         n = sum(len(p) for p in probs)
         print(

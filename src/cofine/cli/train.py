@@ -37,8 +37,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("items", nargs="*", metavar="[CONFIG.yaml] [key=value ...]")
     p.add_argument("--method", choices=["ua", "cofine", "ui"], help="loss: ua (λ = 0), cofine (eq. 3), ui (ConfTr)")
     p.add_argument("--lambda", dest="lam", type=float, metavar="L", help="λ of eq. 3 / ConfTr (default 0.1)")
-    p.add_argument("--train", metavar="TRAIN.jsonl", help="M_train dataset (cofine data generate --split train)")
-    p.add_argument("--cal", metavar="CAL.jsonl", help="M_cal dataset used for δ (Algorithm 1)")
+    p.add_argument(
+        "--train", "--episodes", dest="train", metavar="TRAIN.jsonl",
+        help="M_train: an episodes file (docs/contracts.md, 'Episodes') or a BabyAI dataset (cofine data generate)",
+    )
+    p.add_argument("--cal", metavar="CAL.jsonl", help="M_cal used for δ (Algorithm 1): episodes or a BabyAI dataset")
     p.add_argument("--out", required=True, metavar="RUN_DIR", help="run directory to create (or resume)")
     p.add_argument("--model", help="base model: embedded (default), tiny[:SEED], a HF id or a local folder")
     p.add_argument("--style", help="prompt style (paper, compact)")

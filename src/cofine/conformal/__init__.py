@@ -22,9 +22,12 @@ from cofine.conformal.calibration_file import (
     write_calibration,
 )
 from cofine.conformal.metrics import METRIC_KEYS, evaluate_sets, per_action_top1, sweep_alphas
+from cofine.conformal.predictor import ConformalPredictor, EpisodeScorer
 
 __all__ = [
     "Calibration",
+    "ConformalPredictor",
+    "EpisodeScorer",
     "METRIC_KEYS",
     "calibrate",
     "calibrate_scores",

@@ -36,7 +36,7 @@ def scores_header(
 
 
 def score_rows(records: Sequence[dict], probs: Sequence[Any]) -> list[dict[str, Any]]:
-    """One ``{"id", "family", "actions", "probs"}`` row per scenario record; ``probs[i]`` is (H_i, 6).
+    """One ``{"id", "family", "actions", "probs"}`` row per scenario record; ``probs[i]`` is (H_i, K).
 
     ``records`` and ``probs`` must have the same length (ValueError otherwise); a record without a
     family gets ``"family": null``.
@@ -44,4 +44,13 @@ def score_rows(records: Sequence[dict], probs: Sequence[Any]) -> list[dict[str, 
     return [
         {"id": r["id"], "family": r.get("family"), "actions": r["actions"], "probs": p}
         for r, p in zip(records, probs, strict=True)
+    ]
+
+
+def episode_rows(episodes: Sequence[Any], probs: Sequence[Any]) -> list[dict[str, Any]]:
+    """One scores row per :class:`~cofine.episodes.Episode`: its group as the family, its answers as the
+    actions, each step's option texts, and ``probs[i]`` (H_i, K_i) (cut to each step's K when written)."""
+    return [
+        {"id": e.id, "family": e.group, "actions": e.answers, "probs": p, "options": [list(s.options) for s in e.steps]}
+        for e, p in zip(episodes, probs, strict=True)
     ]

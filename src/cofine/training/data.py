@@ -1,7 +1,9 @@
 """Step-level training pairs (ℓᵢ(t), τᵢ(t)) from M_train and seeded random mini-batches (Alg. 2 line 4).
 
-Every step t of every scenario i becomes one pair; prompts come from ``cofine.prompts.scenario_prompts``
-and are tokenised once (the scorer's ``encode_prompts``, answer prefix included) and kept in memory.
+M_train and M_cal are episodes (:mod:`cofine.episodes`): an episodes file as it is, or a BabyAI/minicity
+dataset whose prompts ``cofine.prompts.episodes_from_records`` builds in ``data.style``. Every step t
+of every episode i becomes one pair with its own number of options; prompts are tokenised once (the
+scorer's ``encode_prompts``, the answer prefix of the step's K included) and kept in memory.
 Mini-batches are drawn across scenarios and steps; the order of epoch e is a function of (seed, e)
 only, so a resumed run sees exactly the batches an uninterrupted one would.
 """
@@ -16,6 +18,7 @@ import numpy as np
 import torch
 
 from cofine.actions import NUM_ACTIONS
+from cofine.episodes import Episode
 from cofine.errors import CofineError
 
 
@@ -47,46 +50,50 @@ def load_records(path: str | Path | None, key: str) -> list[dict]:
     return records
 
 
+def load_episodes(path: str | Path | None, key: str, style: str) -> list[Episode]:
+    """The episodes of config key ``key`` (data.train / data.cal): an episodes file, or a BabyAI/minicity
+    dataset turned into episodes with prompts in ``style``."""
+    from cofine.episodes import is_episodes_file, read_episodes
+
+    if path is not None and is_episodes_file(path):
+        return read_episodes(path)
+    from cofine.prompts import episodes_from_records
+
+    return episodes_from_records(load_records(path, key), style)
+
+
 @dataclass
 class StepPairs:
-    """All step pairs of a dataset: N token sequences and their expert actions."""
+    """All step pairs of a dataset: N token sequences, their options and the right ones."""
 
     input_ids: list[list[int]]  # N sequences, answer prefix included, no padding
     targets: np.ndarray  # (N,) int64, τᵢ(t)
     families: list[str]  # (N,) mission family of each pair
     scenario: np.ndarray  # (N,) index of the scenario in the dataset
     step: np.ndarray  # (N,) t
+    num_options: np.ndarray | None = None  # (N,) K of each step; None = six at every step
 
     def __len__(self) -> int:
         return len(self.input_ids)
 
+    def ks(self, idx: np.ndarray) -> list[int]:
+        """The number of options of the pairs ``idx``."""
+        if self.num_options is None:
+            return [NUM_ACTIONS] * len(idx)
+        return [int(k) for k in self.num_options[idx]]
 
-def build_pairs(
-    records: Sequence[dict], style: str, encode: Callable[[list[str]], list[list[int]]]
-) -> StepPairs:
-    """One pair per (scenario, step); ``encode`` maps prompts to token ids (scorer's tokenisation)."""
-    from cofine.prompts import scenario_prompts
 
-    prompts: list[str] = []
-    targets: list[int] = []
-    families: list[str] = []
-    scen: list[int] = []
-    steps: list[int] = []
-    for i, rec in enumerate(records):
-        ps = scenario_prompts(rec, style)
-        if len(ps) != len(rec["actions"]):
-            raise CofineError(f"scenario {rec.get('id', i)}: {len(ps)} prompts for {len(rec['actions'])} actions")
-        prompts += ps
-        targets += rec["actions"]
-        families += [rec.get("family", "unknown")] * len(ps)
-        scen += [i] * len(ps)
-        steps += list(range(len(ps)))
+def build_pairs(episodes: Sequence[Episode], encode: Callable[[list[str], list[int]], list[list[int]]]) -> StepPairs:
+    """One pair per (episode, step); ``encode(prompts, ks)`` maps prompts to token ids (scorer's tokenisation)."""
+    prompts = [s.prompt for e in episodes for s in e.steps]
+    ks = [s.k for e in episodes for s in e.steps]
     return StepPairs(
-        input_ids=encode(prompts),
-        targets=np.asarray(targets, dtype=np.int64),
-        families=families,
-        scenario=np.asarray(scen, dtype=np.int64),
-        step=np.asarray(steps, dtype=np.int64),
+        input_ids=encode(prompts, ks),
+        targets=np.asarray([a for e in episodes for a in e.answers], dtype=np.int64),
+        families=[e.group for e in episodes for _ in e.steps],
+        scenario=np.asarray([i for i, e in enumerate(episodes) for _ in e.steps], dtype=np.int64),
+        step=np.asarray([t for e in episodes for t in range(e.horizon)], dtype=np.int64),
+        num_options=np.asarray(ks, dtype=np.int64),
     )
 
 

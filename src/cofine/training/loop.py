@@ -24,11 +24,12 @@ import torch
 from cofine.config import to_dict
 from cofine.errors import CofineError
 from cofine.io import atomic_write_json, sha256_file, write_jsonl
+from cofine.scoring.options import row_option_ids
 from cofine.scoring.prefix import num_layers, open_prefix_cache, pad_hidden, split_of
 from cofine.training import checkpoint as ckpt
 from cofine.training.config import TrainConfig, validate
 from cofine.training.curriculum import build_pools, make_phases, phase_at, unscheduled_families
-from cofine.training.data import StepPairs, build_pairs, collate, epoch_batches, load_records, steps_in_epoch
+from cofine.training.data import StepPairs, build_pairs, collate, epoch_batches, load_episodes, steps_in_epoch
 from cofine.training.lora import (
     OptionHead,
     add_lora,
@@ -62,15 +63,15 @@ def _load(cfg: TrainConfig, device: str):
 def _encode(loaded):
     from cofine.scoring import check_lengths, encode_prompts
 
-    def encode(prompts: list[str]) -> list[list[int]]:
-        ids = encode_prompts(loaded.tokenizer, prompts, loaded.answer_prefix)
+    def encode(prompts: list[str], ks: list[int]) -> list[list[int]]:
+        ids = encode_prompts(loaded.tokenizer, prompts, [loaded.prefix_for(k) for k in ks])
         check_lengths([len(s) for s in ids], loaded.max_length, source="training prompt")
         return ids
 
     return encode
 
 
-def calibrate_delta(loaded, records: list[dict], cfg: TrainConfig, accel, prefix=None) -> tuple[Any, dict]:
+def calibrate_delta(loaded, episodes: list, cfg: TrainConfig, accel, prefix=None) -> tuple[Any, dict]:
     """Algorithm 1 on M_cal with the current parameters (eval mode); batches sharded over the ranks.
 
     The scorer's batch plan does not depend on the number of processes, so δ does not either.
@@ -92,9 +93,9 @@ def calibrate_delta(loaded, records: list[dict], cfg: TrainConfig, accel, prefix
         prefix_dir=cfg.prefix_cache,
         prefix_cache=prefix,  # the run's open cache: its chunks are not re-read and re-hashed every δ
     )
-    probs = scorer.score_dataset(records, cfg.data.style)  # list of (H_i, 6)
+    probs = scorer.score_episodes(episodes)  # list of (H_i, K_i)
     loaded.model.train(was_training)
-    actions = [np.asarray(r["actions"]) for r in records]
+    actions = [np.asarray(e.answers) for e in episodes]
     cal = calibrate(probs, actions, cfg.conformal.alpha)  # k > D: _setup already warned (warn_small_cal)
     metrics = evaluate_sets(probs, actions, cal.delta)
     return cal, {k: metrics[k] for k in CAL_KEYS}
@@ -129,8 +130,9 @@ def _run_epoch(run: _Run, batches: np.ndarray, bar, epoch: int) -> dict[str, flo
             y = torch.as_tensor(run.pairs.targets[mine], dtype=torch.long, device=accel.device)  # (b,)
         else:
             inputs, mask, y = collate(run.pairs, mine, pad, accel.device)
+        option_ids = row_option_ids(loaded, run.pairs.ks(mine))  # (K,), or (b, K) when the batch's K differ
         with autocast(accel.device, loaded.dtype):
-            logits = run.head(inputs, mask)  # (b, 6)
+            logits = run.head(inputs, mask, option_ids)  # (b, K)
         loss, terms = run.loss_fn(logits, y, run.delta)
         _check_finite(loss, accel, epoch, step, run.run_dir, run.epoch)
         accel.backward(loss)
@@ -191,7 +193,7 @@ class _Run:
     pairs: StepPairs
     phases: list
     pools: list
-    cal_records: list[dict]
+    cal_records: list  # M_cal as episodes
     n_steps: dict[int, int]
     epoch: int = 0  # last finished epoch
     delta: float | None = None
@@ -207,11 +209,11 @@ def _setup(cfg: TrainConfig, run_dir: Path, resume: bool, overwrite: bool, accel
     """Load and check every input, then open the run directory and restore the last checkpoint."""
     from cofine.prompts import check_style
 
-    train_records = load_records(cfg.data.train, "data.train")
-    cal_records = load_records(cfg.data.cal, "data.cal")
+    check_style(cfg.data.style)
+    train_records = load_episodes(cfg.data.train, "data.train", cfg.data.style)
+    cal_records = load_episodes(cfg.data.cal, "data.cal", cfg.data.style)
     if accel.is_main_process:  # k > D at this α: δ = 0, full sets, the CP term is always on
         ckpt.warn_small_cal(len(cal_records), cfg.conformal.alpha, str(cfg.data.cal))
-    check_style(cfg.data.style)
     b_global, world = cfg.optim.batch_size, accel.num_processes
     if b_global % world:
         raise CofineError(f"optim.batch_size {b_global} is not divisible by the {world} processes; pick a multiple")
@@ -226,7 +228,9 @@ def _setup(cfg: TrainConfig, run_dir: Path, resume: bool, overwrite: bool, accel
     if cfg.init_adapter:
         load_init_adapter(model, cfg.init_adapter, loaded.identity, layers)
     loaded = dataclasses.replace(loaded, model=model)
-    pairs = build_pairs(train_records, cfg.data.style, _encode(loaded))
+    pairs = build_pairs(train_records, _encode(loaded))
+    for k in set(pairs.ks(np.arange(len(pairs)))) | {k for e in cal_records for k in e.num_options}:
+        loaded.ids_for(k)  # a K the model's labels cannot take fails before any step
     phases = make_phases(cfg.curriculum)
     pools = build_pools(phases, pairs.families, cfg.optim.seed, source=str(cfg.data.train))
     if accel.is_main_process and (extra := unscheduled_families(phases, pairs.families)):

@@ -114,11 +114,13 @@ def autocast(device: torch.device, dtype: torch.dtype) -> contextlib.AbstractCon
 
 
 class OptionHead(nn.Module):
-    """``forward(inputs, attention_mask) -> (B, 6)`` option logits; the module DDP wraps.
+    """``forward(inputs, attention_mask[, option_ids]) -> (B, K)`` option logits; the module DDP wraps.
 
     ``inputs`` are token ids (B, T), or with ``split`` = N > 0 the cached hidden states (B, T, H)
     entering layer N (only layers N..L−1 run, cofine.scoring.prefix). Calling the scorer's functions
     through this module (rather than on submodules of the model) keeps DDP's gradient hooks in the path.
+    ``option_ids`` are the batch's options, (K,) or per row (B, K) (``cofine.scoring.row_option_ids``);
+    by default the ones given at construction.
     """
 
     def __init__(self, model: nn.Module, option_ids: torch.Tensor, split: int = 0):
@@ -127,13 +129,16 @@ class OptionHead(nn.Module):
         self.split = split
         self.register_buffer("option_ids", option_ids.clone(), persistent=False)
 
-    def forward(self, inputs: torch.Tensor, attention_mask: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self, inputs: torch.Tensor, attention_mask: torch.Tensor, option_ids: torch.Tensor | None = None
+    ) -> torch.Tensor:
         from cofine.scoring import option_logits
         from cofine.scoring.prefix import prefix_option_logits
 
+        ids = self.option_ids if option_ids is None else option_ids.to(self.option_ids.device)
         if self.split:
-            return prefix_option_logits(self.model, inputs, attention_mask, self.option_ids, self.split)  # (B, 6)
-        return option_logits(self.model, inputs, attention_mask, self.option_ids)  # (B, 6)
+            return prefix_option_logits(self.model, inputs, attention_mask, ids, self.split)  # (B, K)
+        return option_logits(self.model, inputs, attention_mask, ids)  # (B, K)
 
 
 def lr_factor(step: int, total: int, warmup: int, schedule: str) -> float:

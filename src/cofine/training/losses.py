@@ -1,11 +1,20 @@
-"""Training losses over the six option logits: UA (cross-entropy), CoFine (eq. 3-4), UI (ConfTr).
+"""Training losses over option logits: UA (cross-entropy), CoFine (eq. 3-4), UI (ConfTr).
 
-Every loss takes option logits ``(B, 6)`` (the answer position only, see
+Every loss takes option logits ``(B, K)`` (the answer position only, see
 ``cofine.scoring.option_logits``), integer targets ``(B,)`` and the conformal threshold δ, and
 returns ``(total, terms)`` where ``terms`` holds detached 0-d tensors for logging: ``ce`` (always),
 ``cp`` / ``ui`` (the method's own term), ``in_set`` (fraction with p_y ≥ δ), ``set_size`` (mean
 |C| = #{a : p_a ≥ δ}, eq. 1), ``singleton`` (fraction with |C| = 1) and ``acc`` (top-1 accuracy).
-Probabilities are computed in fp32 whatever the dtype of the logits.
+Probabilities are computed in fp32 whatever the dtype of the logits. Rows of one batch may offer
+different numbers of options: a row's logits after its own K are −inf (``cofine.scoring.row_option_ids``),
+so those options get probability 0, are never in a set (even at δ = 0) and are never the rival.
+
+Example:
+    >>> import torch
+    >>> logits = torch.tensor([[2.0, 0.5, float("-inf")], [0.1, 0.2, 1.5]])  # K = 2 and K = 3
+    >>> total, terms = make_loss("cofine", lam=0.1)(logits, torch.tensor([0, 2]), 0.2)
+    >>> round(float(terms["set_size"]), 3)
+    1.0
 """
 
 from __future__ import annotations
@@ -56,10 +65,18 @@ def check_method(name: str, lam: float | None = None, psi: str = "hard") -> floa
     return lam
 
 
-def _prob_stats(probs: Tensor, targets: Tensor, delta: float | Tensor) -> dict[str, Tensor]:
-    """Set statistics of C = {a : p_a ≥ δ} (eq. 1) for logging; probs (B, 6), targets (B,)."""
+def _present(logits: Tensor) -> Tensor | None:
+    """(B, K) bool: which options each row offers (logit > −inf); None when every row offers all K."""
+    present = logits > float("-inf")
+    return None if bool(present.all()) else present
+
+
+def _prob_stats(probs: Tensor, targets: Tensor, delta: float | Tensor, present: Tensor | None) -> dict[str, Tensor]:
+    """Set statistics of C = {a : p_a ≥ δ} (eq. 1) for logging; probs (B, K), targets (B,)."""
     with torch.no_grad():
-        in_set = probs >= delta  # (B, 6)
+        in_set = probs >= delta  # (B, K)
+        if present is not None:
+            in_set = in_set & present
         size = in_set.sum(dim=1).float()  # (B,)
         p_y = probs.gather(1, targets[:, None]).squeeze(1)  # (B,)
         return {
@@ -71,10 +88,10 @@ def _prob_stats(probs: Tensor, targets: Tensor, delta: float | Tensor) -> dict[s
 
 
 def _rival(probs: Tensor, targets: Tensor) -> tuple[Tensor, Tensor]:
-    """p_y = g(y|ℓ) and p_max = max_{a≠y} g(a|ℓ) (Alg. 2 line 6); both (B,)."""
+    """p_y = g(y|ℓ) and p_max = max_{a≠y} g(a|ℓ) over the row's own options (Alg. 2 line 6); both (B,)."""
     p_y = probs.gather(1, targets[:, None]).squeeze(1)  # (B,)
-    others = probs.masked_fill(F.one_hot(targets, probs.shape[1]).bool(), float("-inf"))  # (B, 6)
-    return p_y, others.max(dim=1).values
+    others = probs.masked_fill(F.one_hot(targets, probs.shape[1]).bool(), float("-inf"))  # (B, K)
+    return p_y, others.max(dim=1).values  # an absent option has p = 0, so it never beats a present one
 
 
 class CrossEntropy(nn.Module):
@@ -86,10 +103,10 @@ class CrossEntropy(nn.Module):
     name = "ua"
 
     def forward(self, logits: Tensor, targets: Tensor, delta: float | Tensor) -> tuple[Tensor, dict[str, Tensor]]:
-        logits = logits.float()  # (B, 6)
+        logits = logits.float()  # (B, K)
         ce = F.cross_entropy(logits, targets)
-        probs = logits.softmax(dim=1)  # (B, 6)
-        return ce, {"ce": ce.detach(), **_prob_stats(probs.detach(), targets, delta)}
+        probs = logits.softmax(dim=1)  # (B, K)
+        return ce, {"ce": ce.detach(), **_prob_stats(probs.detach(), targets, delta, _present(logits))}
 
 
 class CoFineLoss(nn.Module):
@@ -115,9 +132,9 @@ class CoFineLoss(nn.Module):
         self.temperature = float(temperature)
 
     def forward(self, logits: Tensor, targets: Tensor, delta: float | Tensor) -> tuple[Tensor, dict[str, Tensor]]:
-        logits = logits.float()  # (B, 6)
+        logits = logits.float()  # (B, K)
         ce = F.cross_entropy(logits, targets)
-        probs = logits.softmax(dim=1)  # (B, 6)
+        probs = logits.softmax(dim=1)  # (B, K)
         p_y, p_max = _rival(probs, targets)  # (B,), (B,)
         if self.psi == "hard":
             gate = (p_y >= delta).float().detach()  # (B,)
@@ -125,7 +142,8 @@ class CoFineLoss(nn.Module):
             gate = torch.sigmoid(self.temperature * (p_y - delta))  # (B,)
         cp = (gate * torch.relu(p_max - delta)).mean()
         total = ce + self.lam * cp
-        return total, {"ce": ce.detach(), "cp": cp.detach(), **_prob_stats(probs.detach(), targets, delta)}
+        return total, {"ce": ce.detach(), "cp": cp.detach(),
+                       **_prob_stats(probs.detach(), targets, delta, _present(logits))}
 
 
 class ConfTrLoss(nn.Module):
@@ -147,10 +165,13 @@ class ConfTrLoss(nn.Module):
         self.beta = float(beta)
 
     def forward(self, logits: Tensor, targets: Tensor, delta: float | Tensor) -> tuple[Tensor, dict[str, Tensor]]:
-        logits = logits.float()  # (B, 6)
-        probs = logits.softmax(dim=1)  # (B, 6)
-        soft = torch.sigmoid((probs - delta) / self.beta)  # (B, 6) soft membership C_k
-        onehot = F.one_hot(targets, probs.shape[1]).float()  # (B, 6)
+        logits = logits.float()  # (B, K)
+        probs = logits.softmax(dim=1)  # (B, K)
+        present = _present(logits)
+        soft = torch.sigmoid((probs - delta) / self.beta)  # (B, K) soft membership C_k
+        if present is not None:
+            soft = soft * present  # an option a row does not offer is in no set
+        onehot = F.one_hot(targets, probs.shape[1]).float()  # (B, K)
         c_y = (soft * onehot).sum(dim=1)  # (B,)
         rivals = (soft * (1.0 - onehot)).sum(dim=1)  # (B,)
         size_pen = torch.relu(soft.sum(dim=1) - 1.0)  # (B,)
@@ -158,7 +179,7 @@ class ConfTrLoss(nn.Module):
         ui = torch.log(inner.clamp_min(1e-12)).mean()
         with torch.no_grad():
             ce = F.cross_entropy(logits, targets)
-        return ui, {"ce": ce, "ui": ui.detach(), **_prob_stats(probs.detach(), targets, delta)}
+        return ui, {"ce": ce, "ui": ui.detach(), **_prob_stats(probs.detach(), targets, delta, present)}
 
 
 def make_loss(
