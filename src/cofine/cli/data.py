@@ -67,6 +67,7 @@ def run_generate(args: argparse.Namespace) -> int:
     cap = _int(args.horizon_cap, "--horizon-cap", "64")
     out = check_output_file(args.out, "--out", args.overwrite)
     lock_output(out)
+    check_output_file(out, "--out", args.overwrite)  # again, locked: a writer may have finished it meanwhile
 
     t0 = time.perf_counter()
     records, stats = generate_dataset(

@@ -50,4 +50,5 @@ def check_plan_args(args: argparse.Namespace) -> Path | None:
         return None
     out = check_output_file(args.out, "--out", args.overwrite)
     lock_output(out)
+    check_output_file(out, "--out", args.overwrite)  # again, locked: a writer may have finished it meanwhile
     return out

@@ -72,6 +72,7 @@ def run(args: argparse.Namespace) -> int:
     episodes = read_episodes(args.dataset) if is_episodes_file(args.dataset) else None
     records = read_dataset(args.dataset) if episodes is None else None
     lock_output(out)  # one writer of --out and of its resume cache (rank 0 only under a launcher)
+    check_output_file(out, "--out", args.overwrite)  # again, locked: a writer may have finished it meanwhile
     shard = Shard.from_env()
     loaded = load_model(args.model, args.adapter, args.device or device_for(shard), args.dtype)
     resume_dir = out.parent / f".{out.name}.partial"

@@ -1,0 +1,95 @@
+"""Test support for subprocess tests that must pass on a busy machine (Linux /proc).
+
+- readiness from the process itself instead of sleeps: :func:`wait_until` a condition on it (its
+  children, a file it writes, a line it prints), with a generous deadline that only guards a hang;
+- time bounds on the process itself: :class:`Clock` measures the wall time since a mark minus the time the
+  process spent waiting for a CPU (``/proc/PID/schedstat``), i.e. what it took running or waiting on its
+  own (a lock, a join, a socket), not how long a loaded machine kept it off the CPU.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+HANG_S = 600.0  # wall-clock guard against a hang: generous, so a starved machine never reaches it
+
+
+def _stat_fields(pid: int) -> list[str]:
+    """The fields of /proc/PID/stat after the command name (field 3, the state, first)."""
+    return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+
+
+def children(pid: int) -> list[int]:
+    """The live (not zombie) child processes of ``pid``."""
+    kids = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = _stat_fields(int(stat.parent.name))
+        except (OSError, IndexError):
+            continue  # gone meanwhile
+        if int(fields[1]) == pid and fields[0] != "Z":
+            kids.append(int(stat.parent.name))
+    return kids
+
+
+def cpu_seconds(pid: int) -> float:
+    """CPU time (user + system) that process ``pid`` itself has used so far; 0.0 once it is gone."""
+    try:
+        fields = _stat_fields(pid)
+    except (OSError, IndexError):
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def run_delay(pid: int) -> float:
+    """Seconds process ``pid`` has spent runnable but waiting for a CPU (0.0 where the kernel does not say)."""
+    try:
+        return int(Path(f"/proc/{pid}/schedstat").read_text().split()[1]) / 1e9
+    except (OSError, IndexError, ValueError):
+        return 0.0
+
+
+def wait_until(condition: Callable[[], object], what: str, proc: subprocess.Popen | None = None,
+               timeout: float = HANG_S) -> None:
+    """Poll ``condition`` until it holds; an AssertionError naming ``what`` if ``proc`` ends first or after
+    ``timeout`` s (a hang guard, not a bound)."""
+    deadline = time.monotonic() + timeout
+    while not condition():
+        if proc is not None and proc.poll() is not None:
+            raise AssertionError(f"the process exited (rc {proc.returncode}) before {what}")
+        if time.monotonic() > deadline:
+            raise AssertionError(f"{what} did not happen within {timeout:.0f} s")
+        time.sleep(0.05)
+
+
+class Clock:
+    """The time ``proc`` takes from :meth:`mark` (e.g. just before a signal is sent) to its exit, less the
+    time it spent waiting for a CPU meanwhile."""
+
+    def __init__(self, proc: subprocess.Popen):
+        self.proc = proc
+        self.mark()
+
+    def mark(self) -> None:
+        self.t0, self.delay0 = time.monotonic(), run_delay(self.proc.pid)
+
+    def until_exit(self, what: str, timeout: float = HANG_S) -> float:
+        """Wait for the exit (AssertionError naming ``what`` after ``timeout`` s of wall clock) and return
+        the process's own seconds since the mark. The process is left for the caller to reap (``wait``,
+        ``communicate``): its final schedstat is read while it is a zombie."""
+        deadline = self.t0 + timeout
+        while True:
+            try:
+                if os.waitid(os.P_PID, self.proc.pid, os.WEXITED | os.WNOWAIT | os.WNOHANG) is not None:
+                    break
+            except ChildProcessError:  # already reaped (Popen.poll): its schedstat is gone, count it all
+                return time.monotonic() - self.t0
+            if time.monotonic() > deadline:
+                raise AssertionError(f"{what}: still running {timeout:.0f} s later")
+            time.sleep(0.02)
+        wall = time.monotonic() - self.t0
+        return max(0.0, wall - (run_delay(self.proc.pid) - self.delay0))
