@@ -13,8 +13,16 @@ from cofine.scoring.models import (
     check_option_tokens,
     embedded_tokenizer,
     load_model,
+    wrap_model,
 )
-from cofine.scoring.options import check_lengths, encode_prompts, length_batches, option_logits, pad_batch
+from cofine.scoring.options import (
+    check_lengths,
+    encode_prompts,
+    length_batches,
+    option_logits,
+    pad_batch,
+    row_option_ids,
+)
 from cofine.scoring.results import score_rows, scores_header
 from cofine.scoring.scorer import Scorer
 from cofine.scoring.shard import Shard
@@ -40,6 +48,8 @@ __all__ = [
     "length_batches",
     "load_model",
     "option_logits",
+    "row_option_ids",
+    "wrap_model",
     "pad_batch",
     "resolve_device",
     "resolve_dtype",
