@@ -7,10 +7,20 @@ import os
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+from cofine.actions import ACTIONS
 from cofine.errors import CofineError
 from cofine.io import atomic_open
-from cofine.planner.helpers import BotExpert, Helper, OracleHelper
-from cofine.planner.loop import Episode, ScoreFn, StepHook, StepRecord, run_episodes
+from cofine.planner.helpers import Helper, OracleHelper
+from cofine.planner.loop import (
+    Episode,
+    PromptScorer,
+    ScoreFn,
+    StepHook,
+    StepRecord,
+    run_tasks,
+    score_fn_of,
+    six_action_scorer,
+)
 from cofine.planner.robot import SimRobot
 
 PARTIAL_KIND = "cofine-plan-partial"
@@ -18,9 +28,12 @@ Scenario = tuple[str, int]  # (env_id, seed)
 
 
 def episode_from_dict(d: dict) -> Episode:
-    """Inverse of Episode.to_dict (without frames)."""
+    """Inverse of Episode.to_dict (without frames); a step without ``options`` has the six actions."""
     fields = ("t", "probs", "prediction_set", "decision", "action", "expert_action", "reason")
-    steps = [StepRecord(**{k: s.get(k) for k in fields}) for s in d.get("steps", [])]
+    steps = [
+        StepRecord(**{k: s.get(k) for k in fields}, options=tuple(s.get("options") or ACTIONS))
+        for s in d.get("steps", [])
+    ]
     return Episode(d.get("env_id"), d.get("seed"), d.get("mission", ""), d.get("family"), steps, d["outcome"])
 
 
@@ -55,7 +68,7 @@ def _append(path: Path, records: Sequence[dict]) -> None:
 
 def run_scenarios(
     scenarios: Sequence[Scenario],
-    score_fn: ScoreFn,
+    score_fn: ScoreFn | PromptScorer,
     delta: float,
     *,
     helper: Helper | None = None,
@@ -73,6 +86,8 @@ def run_scenarios(
 ) -> list[Episode]:
     """Closed-loop episodes on ``scenarios`` (in order), ``batch_episodes`` at a time in lockstep.
 
+    Each scenario is a :class:`SimRobot` task run by :func:`cofine.planner.run_tasks`; ``score_fn`` is a
+    ``cofine.scoring.Scorer`` or a function of the prompts returning (N, 6) scores of the six actions.
     With ``oracle`` a BotExpert runs alongside each robot and OracleHelper answers; otherwise ``helper``
     answers (e.g. TerminalHelper); ``experts`` (default: ``oracle``) runs the BotExpert alongside a person
     too, so each step records the expert's action (it is never shown to the person). With ``progress_path`` finished episodes are appended there and a
@@ -81,6 +96,7 @@ def run_scenarios(
     if not oracle and helper is None:
         raise ValueError("give a helper, or oracle=True")
     helper = OracleHelper() if oracle else helper
+    scorer = score_fn_of(score_fn) if hasattr(score_fn, "score_prompts") else six_action_scorer(score_fn)
     with_expert = oracle if experts is None else experts
     done: list[dict] = []
     path = Path(progress_path) if progress_path else None
@@ -97,14 +113,11 @@ def run_scenarios(
     todo = list(scenarios[len(done) :])
     for start in range(0, len(todo), max(1, batch_episodes)):
         chunk = todo[start : start + max(1, batch_episodes)]
-        robots = [SimRobot(eid, seed, render=render) for eid, seed in chunk]
-        alongside: list[BotExpert | None] = (
-            [BotExpert(r.env) for r in robots] if with_expert else [None] * len(robots)
-        )
+        robots = [SimRobot(eid, seed, render=render, style=style, expert=with_expert) for eid, seed in chunk]
         hook: StepHook | None = None
         if on_step is not None:
             hook = lambda i, rec, chunk=chunk: on_step(chunk[i], rec)  # noqa: E731
-        eps = run_episodes(robots, score_fn, delta, helper, style, max_steps, alongside, hook)
+        eps = run_tasks(robots, scorer, delta, helper, max_steps=max_steps, on_step=hook)
         for r in robots:
             r.close()
         if path is not None:

@@ -14,26 +14,60 @@ from typing import Any, Protocol, TextIO
 import numpy as np
 
 from cofine.actions import ACTIONS, NUM_ACTIONS
+from cofine.labels import labels_for
 from cofine.planner.scene import Scene
 
 
 @dataclass(frozen=True)
 class HelpRequest:
-    """The question put to a helper at step ``t``: choose the action to execute; C(t) = ``candidates``.
+    """The question put to a helper at step ``t``: choose this step's option; C(t) = ``candidates``.
 
-    ``history`` holds the actions executed so far; ``scene`` what a person sees (None for a robot
-    without one); ``env_id`` and ``seed`` name the scenario. Only the oracle may look at ``expert_action``.
+    ``options`` are the step's K option texts (default: the six BabyAI actions), labelled ``labels``;
+    ``candidates``, ``expert_action`` and ``history`` index options, ``probs`` (K,) is g(· | ℓ(t)).
+    ``history`` holds the options carried out so far and ``history_options`` their texts (empty: read
+    them off ``options``, as for BabyAI, whose options never change); ``prompt`` is the text the LLM read;
+    ``scene`` what a person sees (None for a task without one); ``env_id`` and ``seed`` name the
+    scenario. Only the oracle may look at ``expert_action``.
     """
 
     t: int
     mission: str
     candidates: tuple[int, ...]
-    probs: np.ndarray  # (6,) g(· | ℓ(t))
+    probs: np.ndarray  # (K,) g(· | ℓ(t))
     expert_action: int | None = None  # only the oracle may look at this
     history: tuple[int, ...] = ()
     scene: Scene | None = None
     env_id: str | None = None
     seed: int | None = None
+    options: tuple[str, ...] = ACTIONS
+    prompt: str = ""
+    history_options: tuple[str, ...] = ()
+
+    @property
+    def k(self) -> int:
+        return len(self.options)
+
+    @property
+    def labels(self) -> tuple[str, ...]:
+        """The label of each option ("0".."9" for K ≤ 10, else "A".."Z"), as the prompt shows them."""
+        return labels_for(self.k)
+
+    @property
+    def history_names(self) -> tuple[str, ...]:
+        """The texts of the options carried out so far."""
+        if self.history_options or not self.history:
+            return tuple(self.history_options)
+        return tuple(self.options[a] for a in self.history)
+
+    def choice_of(self, answer: str) -> int | None:
+        """The option index a typed ``answer`` names (its label; digits also as a number), else None."""
+        labels = self.labels
+        if labels[0].isdigit():
+            return int(answer) if answer.isdecimal() and int(answer) < self.k else None
+        if answer in labels:
+            return labels.index(answer)
+        up = answer.upper()
+        return labels.index(up) if up in labels else None
 
 
 class HelpAbandoned(Exception):  # noqa: N818 - an outcome, not a failure
@@ -42,7 +76,7 @@ class HelpAbandoned(Exception):  # noqa: N818 - an outcome, not a failure
 
 class Helper(Protocol):
     def ask(self, request: HelpRequest) -> int | None:
-        """The action to execute (0..5, usually one of ``request.candidates``), or None: halt the robot.
+        """The option to carry out (0..K-1, usually one of ``request.candidates``), or None: halt the robot.
 
         May raise :class:`HelpAbandoned` when nobody is there to answer any more.
         """
@@ -57,26 +91,37 @@ class OracleHelper:
         return a if a is not None and a in request.candidates else None
 
 
+HALT_WORDS = ("none", "n", "stop", "q", "quit")
+
+
 def describe_request(request: HelpRequest) -> str:
-    """The text a person reads before answering: the scene, then C(t) (members first, marked ``*``)."""
-    lines = [f"\nStep {request.t + 1}: the planner is not sure. Mission: {request.mission}"]
+    """The text a person reads before answering: the scene (or, without one and without a mission, the
+    prompt), then the step's options under their labels, C(t)'s members first and marked ``*``."""
+    mission = f" Mission: {request.mission}" if request.mission else ""
+    lines = [f"\nStep {request.t + 1}: the planner is not sure.{mission}"]
     if request.scene is not None:
         lines.append(request.scene.text())
-    done = ", ".join(ACTIONS[a] for a in request.history) or "none yet"
+    elif request.prompt and not request.mission:
+        lines.extend("  | " + line for line in request.prompt.splitlines())
+    done = ", ".join(request.history_names) or "none yet"
     lines.append(f"  actions so far ({len(request.history)}): {done}")
     lines.append("  the planner's prediction set C(t) (* = in the set):")
-    others = [a for a in range(NUM_ACTIONS) if a not in request.candidates]
-    for a in sorted(request.candidates, key=lambda a: -request.probs[a]):
-        lines.append(f"  * {a}: {ACTIONS[a]:<15} confidence {request.probs[a]:.2f}")
+    labels, options, probs = request.labels, request.options, request.probs
+    width = max(15, *(len(o) + 1 for o in options))
+    others = [a for a in range(request.k) if a not in request.candidates]
+    for a in sorted(request.candidates, key=lambda a: -probs[a]):
+        lines.append(f"  * {labels[a]}: {options[a]:<{width}} confidence {probs[a]:.2f}")
     for a in others:
-        lines.append(f"    {a}: {ACTIONS[a]:<15} confidence {request.probs[a]:.2f}  (outside the set)")
+        lines.append(f"    {labels[a]}: {options[a]:<{width}} confidence {probs[a]:.2f}  (outside the set)")
     return "\n".join(lines)
 
 
 class TerminalHelper:
-    """Asks a person at the terminal: shows the scene and C(t), reads an action 0..5 or "none" to halt.
+    """Asks a person at the terminal: shows the scene and the step's options with C(t), reads an option's
+    label (BabyAI: an action 0..5) or "none" to halt.
 
-    Members of C(t) are listed first and marked; an action outside the set may be chosen too.
+    Members of C(t) are listed first and marked; an option outside the set may be chosen too. Letter
+    labels may be typed in either case, except that a lone "n" or "q" means "none" ("N", "Q" choose).
     """
 
     def __init__(self, read: Callable[[str], str] | None = None, out: TextIO | None = None):
@@ -86,25 +131,26 @@ class TerminalHelper:
     def ask(self, request: HelpRequest) -> int | None:
         out = self.out or sys.stdout
         print(describe_request(request), file=out, flush=True)
-        members = "/".join(str(a) for a in request.candidates)
+        labels = request.labels
+        members = "/".join(labels[a] for a in request.candidates)
+        span = f"{labels[0]}-{labels[-1]}"
         while True:
             try:
-                answer = (
-                    (self.read or input)(
-                        f"Which action is right? [{members} in the set, any of 0-5, or 'none' to stop the robot]: "
-                    )
-                    .strip()
-                    .lower()
-                )
+                raw = (self.read or input)(
+                    f"Which action is right? [{members} in the set, any of {span}, or 'none' to stop the robot]: "
+                ).strip()
             except EOFError:
                 return None
-            if answer in ("none", "n", "stop", "q", "quit"):
+            choice = labels.index(raw) if raw in labels else None  # "N" is a label, "n" means none
+            if choice is None and raw.lower() in HALT_WORDS:
                 return None
-            if answer.isdigit() and 0 <= int(answer) < NUM_ACTIONS:
-                if int(answer) not in request.candidates:
-                    print(f"  {answer} ({ACTIONS[int(answer)]}) is outside the set; executing it", file=out)
-                return int(answer)
-            print(f"  please type one of {members} (or another action 0-5) or 'none'", file=out)
+            if choice is None:
+                choice = request.choice_of(raw.lower() if labels[0].isdigit() else raw)
+            if choice is not None:
+                if choice not in request.candidates:
+                    print(f"  {raw} ({request.options[choice]}) is outside the set; executing it", file=out)
+                return choice
+            print(f"  please type one of {members} (or another action {span}) or 'none'", file=out)
 
 
 class BotExpert:

@@ -19,6 +19,7 @@ from collections.abc import Mapping, Sequence
 from datetime import UTC, datetime
 from pathlib import Path
 
+from cofine.actions import ACTIONS
 from cofine.errors import CofineError
 from cofine.planner.helpers import HelpAbandoned, Helper, HelpRequest
 from cofine.planner.loop import Episode
@@ -132,30 +133,31 @@ class LoggingHelper:
     def _write(self, req: HelpRequest, answer: int | None, outcome: str, elapsed: float) -> None:
         measured = getattr(self.helper, "last_response_s", None)
         cset = [int(a) for a in req.candidates]
-        self.log.append(
-            {
-                "kind": KIND_ANSWER,
-                "schema": SCHEMA,
-                "run": self.run_id,
-                "source": self.source,
-                "time": datetime.now(UTC).isoformat(timespec="milliseconds"),
-                "scenario": self.scenario_id(req.env_id, req.seed),
-                "env_id": req.env_id,
-                "seed": req.seed,
-                "step": req.t,
-                "mission": req.mission,
-                "probs": [round(float(p), 6) for p in req.probs],
-                "prediction_set": cset,
-                "outcome": outcome,
-                "choice": None if answer is None else int(answer),
-                "in_set": None if answer is None else int(answer) in cset,
-                "expert_action": req.expert_action,
-                "agrees_with_expert": None
-                if answer is None or req.expert_action is None
-                else int(answer) == req.expert_action,
-                "response_s": round(float(measured if measured is not None else elapsed), 3),
-            }
-        )
+        record = {
+            "kind": KIND_ANSWER,
+            "schema": SCHEMA,
+            "run": self.run_id,
+            "source": self.source,
+            "time": datetime.now(UTC).isoformat(timespec="milliseconds"),
+            "scenario": self.scenario_id(req.env_id, req.seed),
+            "env_id": req.env_id,
+            "seed": req.seed,
+            "step": req.t,
+            "mission": req.mission,
+            "probs": [round(float(p), 6) for p in req.probs],
+            "prediction_set": cset,
+            "outcome": outcome,
+            "choice": None if answer is None else int(answer),
+            "in_set": None if answer is None else int(answer) in cset,
+            "expert_action": req.expert_action,
+            "agrees_with_expert": None
+            if answer is None or req.expert_action is None
+            else int(answer) == req.expert_action,
+            "response_s": round(float(measured if measured is not None else elapsed), 3),
+        }
+        if tuple(req.options) != ACTIONS:  # another task's options: the indices above refer to them
+            record["options"] = list(req.options)
+        self.log.append(record)
 
     def episode_done(self, ep: Episode, scenario_id: str | None = None) -> None:
         """One ``cofine-episode`` line: the decisions of the episode, so the help rate has a denominator."""
@@ -172,7 +174,7 @@ class LoggingHelper:
                 "outcome": ep.outcome,
                 "success": ep.success,
                 "n_steps": len(ep.steps),
-                "n_help_requests": sum(len(s.prediction_set) > 1 for s in ep.steps),
+                "n_help_requests": ep.n_help_requests,
                 "n_helped": ep.n_help,
             }
         )

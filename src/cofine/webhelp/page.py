@@ -1,8 +1,9 @@
 """The web helper's single page: HTML, CSS and script inline (fully offline: nothing is fetched elsewhere).
 
 The script reads the token from its own URL and sends it with every request; it polls ``/api/state``
-about once a second (the server's heartbeat), shows the frame, the scene and C(t) as buttons, and posts
-the chosen action with the question's id (buttons are disabled on the first click).
+about once a second (the server's heartbeat), shows the frame, the scene and the step's options as
+buttons under their labels (C(t) highlighted), and posts the chosen option's index with the question's
+id (buttons are disabled on the first click).
 """
 
 PAGE = """<!doctype html>
@@ -50,6 +51,7 @@ td, th { padding: 3px 10px; border-bottom: 1px solid #ddd; text-align: left; }
       <div class="mission" id="mission"></div>
       <div class="meta" id="robot"></div>
       <div class="meta" id="history"></div>
+      <pre id="prompt" hidden></pre>
       <p><b>The planner is not sure.</b> Its prediction set C(t) is highlighted; pick the right action.</p>
       <div id="members"></div>
       <details id="others-box"><summary>other actions (outside the set)</summary><div id="others"></div></details>
@@ -79,7 +81,7 @@ function optionButton(o) {
   b.dataset.action = String(o.action);
   b.dataset.inSet = String(o.in_set);
   const label = document.createElement("span");
-  label.textContent = (o.in_set ? "\\u2605 " : "") + o.action + ": " + o.name;
+  label.textContent = (o.in_set ? "\\u2605 " : "") + o.label + ": " + o.name;
   const conf = document.createElement("span");
   conf.textContent = o.confidence.toFixed(2);
   const bar = document.createElement("span");
@@ -101,6 +103,7 @@ function showQuestion(qs) {
   q("mission").textContent = qs.mission;
   q("robot").textContent = qs.position ? ("robot at column " + qs.position[0] + ", row " + qs.position[1] +
     ", facing " + qs.heading + "; carrying " + (qs.carrying || "nothing")) : "";
+  q("prompt").textContent = qs.prompt || ""; q("prompt").hidden = !qs.prompt;  // a task without a scene
   q("history").textContent = "actions so far (" + qs.history.length + "): " + (qs.history.join(", ") || "none yet");
   q("members").innerHTML = ""; q("others").innerHTML = "";
   for (const o of qs.options) (o.in_set ? q("members") : q("others")).appendChild(optionButton(o));

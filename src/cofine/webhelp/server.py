@@ -140,7 +140,7 @@ def make_app(helper: WebHelper, token: str) -> TokenGate:
             action = None if action is None else int(action)
         except (ValueError, KeyError, TypeError):
             return JSONResponse(
-                {"accepted": False, "reason": 'send {"question": ID, "action": 0-5 or null}'},
+                {"accepted": False, "reason": 'send {"question": ID, "action": an option index or null}'},
                 400,
                 headers=HEADERS,
             )

@@ -1,7 +1,7 @@
 """The web helper's state, shared by the planner thread (which asks) and the server thread (which answers).
 
 :class:`WebHelper` is a :class:`cofine.planner.helpers.Helper`: ``ask`` publishes the question (scene,
-frame, C(t)) and blocks until the page answers it. Every question has an id; an answer names the id it
+frame, the step's labelled options with C(t)) and blocks until the page answers it. Every question has an id; an answer names the id it
 answers, so a double click or an answer to a question already answered (a stale tab) is refused, never
 applied twice. The page polls :meth:`WebHelper.poll` about once a second; that poll is the heartbeat: if
 the page that was watching goes quiet for ``abandon_after`` seconds while a question is open (or says
@@ -19,7 +19,6 @@ from typing import Any
 
 import numpy as np
 
-from cofine.actions import ACTIONS, NUM_ACTIONS
 from cofine.planner.helpers import HelpAbandoned, HelpRequest
 from cofine.planner.loop import Episode
 
@@ -95,14 +94,16 @@ class WebHelper:
 
     def _payload(self, qid: int, req: HelpRequest) -> dict[str, Any]:
         scene = req.scene
+        labels = req.labels
         options = [
             {
                 "action": a,
-                "name": ACTIONS[a],
+                "label": labels[a],
+                "name": req.options[a],
                 "confidence": float(req.probs[a]),
                 "in_set": a in req.candidates,
             }
-            for a in range(NUM_ACTIONS)
+            for a in range(req.k)
         ]
         options.sort(key=lambda o: (not o["in_set"], -o["confidence"] if o["in_set"] else o["action"]))
         return {
@@ -111,7 +112,9 @@ class WebHelper:
             "mission": req.mission,
             "env_id": req.env_id,
             "seed": req.seed,
-            "history": [ACTIONS[a] for a in req.history],
+            "history": list(req.history_names),
+            # a task with neither a scene nor a mission line: the person reads what the LLM read
+            "prompt": req.prompt if scene is None and not req.mission and req.prompt else None,
             "options": options,
             "carrying": scene.carrying if scene else None,
             "position": list(scene.position) if scene else None,
@@ -190,10 +193,12 @@ class WebHelper:
             return self._frame
 
     def answer(self, qid: int, action: int | None) -> tuple[bool, str]:
-        """Apply the page's answer to question ``qid``; (False, why) for a stale or repeated answer."""
-        if action is not None and not 0 <= action < NUM_ACTIONS:
-            return False, f"action {action} is not one of 0..{NUM_ACTIONS - 1}"
+        """Apply the page's answer to question ``qid``; (False, why) for a stale or repeated answer, or
+        an option index the open question does not have."""
         with self._cond:
+            k = len(self._question["options"]) if self._question is not None else None
+            if action is not None and k is not None and not 0 <= action < k:
+                return False, f"action {action} is not one of 0..{k - 1}"
             self._last_seen = self.clock()
             if self._question is None or self._question["id"] != qid:
                 return False, f"question {qid} is not open (already answered or stale)"
