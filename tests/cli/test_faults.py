@@ -6,13 +6,14 @@ half-written."""
 from __future__ import annotations
 
 import argparse
+import contextlib
 import errno
+import functools
 import json
 import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -20,6 +21,7 @@ import pytest
 from cofine.cli.main import main
 from cofine.errors import CofineError
 from cofine.io import atomic_write_json, write_jsonl
+from proctools import HANG_S, Clock, children, cpu_seconds, wait_until
 
 
 def one_line_error(capsys, argv: list[str], *needles: str) -> str:
@@ -233,24 +235,60 @@ def test_small_cal_warning():
 @pytest.mark.slow
 def test_one_ctrl_c_stops_generate_with_workers(tmp_path):
     """SIGINT to the whole process group (what a terminal's Ctrl-C does): exit 130 within seconds,
-    no traceback from any process, no file."""
+    no traceback from any process, no file; once just as the pool's workers start, once while they
+    generate. The moment and the bound come from the process itself, so a busy machine neither moves the
+    Ctrl-C elsewhere nor counts the time it kept the process off the CPU."""
     out = tmp_path / "d.jsonl"
     cmd = [sys.executable, "-m", "cofine.cli.main", "data", "generate", "--distribution", "babyai",
            "--split", "train", "--n", "100000", "--workers", "2", "--no-progress", "--out", str(out)]  # fmt: skip
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    for delay in (1.5, 3.0):
+    moments = {
+        "the two workers exist": lambda pid: len(children(pid)) >= 2,
+        "both workers have generated for 1 s": lambda pid: len(w := children(pid)) >= 2
+        and all(cpu_seconds(p) >= 1.0 for p in w),
+    }
+    for moment, ready in moments.items():
         proc = subprocess.Popen(cmd, env=env, stderr=subprocess.PIPE, text=True, start_new_session=True)
-        time.sleep(delay)
-        os.killpg(proc.pid, signal.SIGINT)
-        t0 = time.monotonic()
         try:
-            _, err = proc.communicate(timeout=15)
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-            raise AssertionError("data generate still running 15 s after one Ctrl-C") from None
-        assert time.monotonic() - t0 < 10
-        assert proc.returncode == 130 and "Traceback" not in err and "KeyboardInterrupt" not in err, err
+            wait_until(functools.partial(ready, proc.pid), moment, proc)
+            clock = Clock(proc)
+            os.killpg(proc.pid, signal.SIGINT)
+            stopped_in = clock.until_exit(f"data generate, one Ctrl-C once {moment}")
+            _, err = proc.communicate()
+        finally:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+        assert stopped_in < 10, (moment, stopped_in)
+        assert proc.returncode == 130 and "Traceback" not in err and "KeyboardInterrupt" not in err, (moment, err)
         assert list(tmp_path.iterdir()) == []
+
+
+CTRL_C_IN_A_FORK = """
+import os, signal, sys
+armed = [True]
+def ctrl_c_now():  # once, in the parent, among the after-fork hooks (logging's releases its lock there)
+    if armed:
+        armed.clear()
+        os.kill(os.getpid(), signal.SIGINT)
+os.register_at_fork(after_in_parent=ctrl_c_now)
+from cofine.cli.main import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+@pytest.mark.slow
+def test_a_ctrl_c_while_the_pool_forks_is_not_lost(tmp_path):
+    """Python runs a signal handler at its next chance. Inside an at-fork hook, a KeyboardInterrupt is
+    reported as "Exception ignored" and dropped, so generate went on to the end as if no Ctrl-C had come.
+    A busy machine widens that window: 2 of 6 Ctrl-Cs sent as the first worker appeared were lost so."""
+    out = tmp_path / "d.jsonl"
+    argv = ["data", "generate", "--distribution", "babyai", "--split", "val", "--n", "200", "--workers", "2",
+            "--no-progress", "--out", str(out)]  # fmt: skip
+    proc = subprocess.run([sys.executable, "-c", CTRL_C_IN_A_FORK, *argv], capture_output=True, text=True,
+                          env={**os.environ, "OMP_NUM_THREADS": "1"}, timeout=HANG_S)  # fmt: skip
+    assert proc.returncode == 130 and proc.stderr == "cofine: interrupted\n", (proc.returncode, proc.stderr)
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_out_naming_an_input_is_refused(tmp_path, capsys, make_scores):

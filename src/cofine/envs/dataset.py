@@ -9,11 +9,13 @@ same records in the same order for any number of workers. Schema: docs/contracts
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing as mp
 import signal
 import sys
+import threading
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 
 from tqdm import tqdm
 
@@ -148,19 +150,44 @@ def _ignore_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
+@contextlib.contextmanager
+def _sigint_held() -> Iterator[None]:
+    """A Ctrl-C inside the block is raised at its end. Python runs a signal handler at its next chance,
+    and a fork runs Python's at-fork hooks (logging's lock release among them): a KeyboardInterrupt raised
+    inside one is reported as "Exception ignored" and dropped, so the Ctrl-C was lost and the command went
+    on. Main thread only (elsewhere, and where SIGINT is not a Python handler, the block runs as is)."""
+    handler = signal.getsignal(signal.SIGINT) if threading.current_thread() is threading.main_thread() else None
+    if not callable(handler):
+        yield
+        return
+    came: list[int] = []
+    signal.signal(signal.SIGINT, lambda signum, frame: came.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, handler)
+    if came:
+        handler(signal.SIGINT, None)
+
+
 def _run_pool(jobs: list, workers: int, records: list[dict], rejections: Counter, bar: tqdm) -> None:
     """Solve ``jobs`` on ``workers`` processes. The workers ignore SIGINT, so one Ctrl-C raises
     KeyboardInterrupt in the parent only, which terminates the pool at once (no worker tracebacks, no
-    worker dying while it holds the pool's queue lock, which is what made ``terminate`` hang)."""
-    pool = _context().Pool(workers, initializer=_ignore_sigint)
+    worker dying while it holds the pool's queue lock, which is what made ``terminate`` hang); one that
+    comes while the workers are forked is raised once they are (:func:`_sigint_held`)."""
+    pool = None
     try:
+        with _sigint_held():
+            pool = _context().Pool(workers, initializer=_ignore_sigint)
         _consume(pool.imap(_solve, jobs, chunksize=4), records, rejections, bar)
         pool.close()
     except BaseException:
-        pool.terminate()
+        if pool is not None:
+            pool.terminate()
         raise
     finally:
-        pool.join()
+        if pool is not None:
+            pool.join()
 
 
 def _context():
