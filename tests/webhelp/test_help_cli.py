@@ -5,12 +5,12 @@ from __future__ import annotations
 import json
 import signal
 import socket
-import time
 
 import pytest
 from web_run import GOTO, PlanProcess, api, expert_plan, http, make_tiny_calibration, wait_question
 
 from cofine.cli.main import main
+from proctools import HANG_S, Clock
 
 
 def test_port_in_use_fails_before_anything_is_written(tmp_path, capsys, make_scores):
@@ -41,20 +41,20 @@ def test_ctrl_c_stops_the_server_at_once_with_the_log_flushed(tmp_path, make_sco
     proc = PlanProcess([*argv, "--web", "--port", "0", "--interventions", str(log)], cwd=tmp_path)
     try:
         url = proc.url()
-        state = wait_question(url)
+        state = wait_question(url, timeout=HANG_S)
         qid = state["question"]["id"]
         assert http(api(url, "/api/answer"), {"question": qid, "action": plan[0]})[0] == 200
-        wait_question(url, after=qid)  # the second question is open: the person is "thinking"
+        wait_question(url, after=qid, timeout=HANG_S)  # the second question is open: the person is "thinking"
         port = int(url.split(":")[2].split("/")[0])
-        t0 = time.monotonic()
+        clock = Clock(proc.proc)
         proc.proc.send_signal(signal.SIGINT)
-        rc, out, err = proc.finish(timeout=120)
-        stopped_in = time.monotonic() - t0
+        stopped_in = clock.until_exit("plan --web after Ctrl-C")
+        rc, out, err = proc.finish()
     finally:
         proc.kill()
     assert rc == 130 and "cofine: interrupted" in err, (rc, out, err)
-    # "at once": it does not wait for the open question's answer (which never comes). The bound is loose
-    # because a starved shared CPU can take tens of seconds just to unwind; idle, it takes about 1 s.
+    # "at once": it does not wait for the open question's answer (which never comes). The process's own
+    # time (proctools.Clock: what a starved shared CPU adds is not counted); idle, it takes about 1 s.
     assert stopped_in < 60, stopped_in
     lines = [json.loads(x) for x in log.read_text().splitlines()]  # every answer given is on disk, whole
     assert len(lines) == 1 and lines[0]["choice"] == plan[0] and lines[0]["agrees_with_expert"] is True

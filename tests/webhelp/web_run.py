@@ -57,7 +57,8 @@ class PlanProcess:
         )
         self.lines: queue.Queue[str] = queue.Queue()
         self.out: list[str] = []
-        threading.Thread(target=self._pump, daemon=True).start()
+        self.pump = threading.Thread(target=self._pump, daemon=True)
+        self.pump.start()
 
     def _pump(self) -> None:
         assert self.proc.stdout is not None
@@ -89,7 +90,7 @@ class PlanProcess:
     def finish(self, timeout: float = 60) -> tuple[int, str, str]:
         """Wait for the exit; (returncode, all stdout, stderr)."""
         rc = self.proc.wait(timeout)
-        time.sleep(0.1)
+        self.pump.join(timeout)  # every line read: the pump ends at the end of stdout
         while not self.lines.empty():
             self.out.append(self.lines.get())
         return rc, "".join(self.out), self.proc.stderr.read()
