@@ -48,7 +48,7 @@ def test_lambda_alias_float_strings_and_curriculum_off(tmp_path):
         (["conformal.K=-3"], "conformal.K"),
         (["conformal.alpha=1.5"], "alpha"),
         (["method.name=sgd"], "method.name"),
-        (["curriculum.families=[GoTo, Fetch, PickUpThenGoTo, PutNext]"], "unknown mission family 'Fetch'"),
+        (["curriculum.families=[GoTo, '', PickUpThenGoTo, PutNext]"], "non-empty names"),
         (["curriculum.start_epochs=[1, 6, 6, 21]"], "strictly increasing"),
         (["curriculum.start_epochs=[2, 6, 11, 21]"], "begin at epoch 1"),
         (["curriculum.retain=[100, 100]"], "one entry per phase"),

@@ -241,3 +241,51 @@ def test_init_adapter_warm_starts_from_a_finished_run_and_checks_its_layout(data
         train(tiny_cfg(datasets, "lora.top_layers=1", "lora.r=4", f"init_adapter={warm / 'adapter'}"), tmp_path / "bad2")
     with pytest.raises(CofineError, match="cannot read adapter_model.safetensors"):
         train(tiny_cfg(datasets, "lora.top_layers=1", f"init_adapter={tmp_path}"), tmp_path / "bad3")
+
+
+def _mixed_k_episodes(n, seed):
+    """Episodes whose steps offer K = 2, 4, 6 and 17 options (17: letters), in two groups."""
+    import random
+
+    from cofine.episodes import Episode, Step
+    from cofine.prompts import mcq_prompt
+
+    rng = random.Random(seed)
+    eps = []
+    for i in range(n):
+        steps = []
+        for k in (2, 4, 6, 17):
+            options = [f"item {j}" for j in rng.sample(range(40), k)]
+            steps.append(Step(mcq_prompt(f"Episode {i}: which item is even and smallest?", options), tuple(options), rng.randrange(k)))
+        eps.append(Episode(f"e{seed}-{i:02d}", "odd" if i % 2 else "even", tuple(steps)))
+    return eps
+
+
+def test_training_on_episodes_of_mixed_k_resumes_to_the_uninterrupted_result(tmp_path):
+    """K = 2, 4, 6, 17 in one episode and so in one batch; a curriculum by group; stop, resume, same adapter."""
+    from cofine.episodes import write_episodes
+
+    write_episodes(tmp_path / "train.jsonl", _mixed_k_episodes(6, 0))
+    write_episodes(tmp_path / "cal.jsonl", _mixed_k_episodes(4, 1))
+    cfg = tiny_cfg({"train": tmp_path / "train.jsonl", "cal": tmp_path / "cal.jsonl"},
+                   "curriculum.families=[even, odd]", "curriculum.start_epochs=[1, 2]", "curriculum.retain=[100, 100]")
+    straight = train(cfg, tmp_path / "straight")
+    log = stable_log(straight)
+    assert [r["family"] for r in log] == ["even", "odd", "odd"] and all(0 <= r["delta"] <= 1 for r in log)
+    assert all(1 <= r["set_size"] <= 17 for r in log)
+    part = train(cfg, tmp_path / "resumed", stop_after=1)
+    train(cfg, part, resume=True)
+    a = load_file(straight / "adapter" / "adapter_model.safetensors")
+    b = load_file(part / "adapter" / "adapter_model.safetensors")
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    assert stable_log(part) == log
+    assert json.loads((part / "calibration.json").read_text())["n"] == 4
+
+
+def test_training_refuses_an_episode_with_one_option(tmp_path):
+    (tmp_path / "bad.jsonl").write_text('{"kind": "cofine-episodes", "schema": 1}\n'
+                                        '{"id": "x", "group": "g", "steps": [{"prompt": "p", "options": ["only"], "answer": 0}]}\n')
+    cfg = tiny_cfg({"train": tmp_path / "bad.jsonl", "cal": tmp_path / "bad.jsonl"}, "curriculum=off")
+    with pytest.raises(CofineError, match=r"bad.jsonl:2: episode 'x' step 0: 1 option\(s\); a step needs at least 2"):
+        train(cfg, tmp_path / "run")
+    assert not (tmp_path / "run").exists()

@@ -38,11 +38,9 @@ def check_schedule(cur) -> None:
             f"curriculum.start_epochs ({len(cur.start_epochs)}), curriculum.families ({n}) and "
             f"curriculum.retain ({len(cur.retain)}) must have one entry per phase"
         )
-    for fam in cur.families:
-        if fam not in FAMILIES:
-            raise CofineError(
-                f"curriculum names unknown mission family {fam!r}; valid families: {', '.join(FAMILIES)}"
-            )
+    for fam in cur.families:  # the families are the episodes' groups: checked against the data (build_pools)
+        if not isinstance(fam, str) or not fam:
+            raise CofineError(f"curriculum.families must be non-empty names (episode groups), got {fam!r}")
     if len(set(cur.families)) != n:
         raise CofineError(f"curriculum.families lists a family twice: {cur.families}; give each phase its own")
     if cur.start_epochs[0] != 1:
@@ -76,6 +74,12 @@ def build_pools(
             pools.append(np.arange(len(fams), dtype=np.int64))
             continue
         own = np.flatnonzero(fams == ph.family)
+        if own.size == 0 and ph.family not in FAMILIES and ph.family not in set(fams.tolist()):
+            present = ", ".join(sorted(set(fams.tolist())))
+            raise CofineError(
+                f"curriculum phase {ph.index + 1} names unknown mission family {ph.family!r}: no episode of "
+                f"{source} has that group (its groups: {present}); fix curriculum.families"
+            )
         if own.size == 0:
             raise CofineError(
                 f"curriculum phase {ph.index + 1} (family {ph.family}, from epoch {ph.start_epoch}) has no "

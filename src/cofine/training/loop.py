@@ -212,8 +212,9 @@ def _setup(cfg: TrainConfig, run_dir: Path, resume: bool, overwrite: bool, accel
     check_style(cfg.data.style)
     train_records = load_episodes(cfg.data.train, "data.train", cfg.data.style)
     cal_records = load_episodes(cfg.data.cal, "data.cal", cfg.data.style)
-    if accel.is_main_process:  # k > D at this α: δ = 0, full sets, the CP term is always on
-        ckpt.warn_small_cal(len(cal_records), cfg.conformal.alpha, str(cfg.data.cal))
+    phases = make_phases(cfg.curriculum)  # each pair's family is its episode's group, as in build_pairs
+    step_groups = [e.group for e in train_records for _ in e.steps]
+    pools = build_pools(phases, step_groups, cfg.optim.seed, source=str(cfg.data.train))
     b_global, world = cfg.optim.batch_size, accel.num_processes
     if b_global % world:
         raise CofineError(f"optim.batch_size {b_global} is not divisible by the {world} processes; pick a multiple")
@@ -231,8 +232,8 @@ def _setup(cfg: TrainConfig, run_dir: Path, resume: bool, overwrite: bool, accel
     pairs = build_pairs(train_records, _encode(loaded))
     for k in set(pairs.ks(np.arange(len(pairs)))) | {k for e in cal_records for k in e.num_options}:
         loaded.ids_for(k)  # a K the model's labels cannot take fails before any step
-    phases = make_phases(cfg.curriculum)
-    pools = build_pools(phases, pairs.families, cfg.optim.seed, source=str(cfg.data.train))
+    if accel.is_main_process:  # k > D at this α: δ = 0, full sets, the CP term is always on
+        ckpt.warn_small_cal(len(cal_records), cfg.conformal.alpha, str(cfg.data.cal))
     if accel.is_main_process and (extra := unscheduled_families(phases, pairs.families)):
         print(f"cofine train: note: families {extra} in {cfg.data.train} are in no curriculum phase; not trained")
     meta = {"base_model": loaded.identity, **_data_meta(cfg)}
