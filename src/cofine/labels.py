@@ -1,10 +1,12 @@
 """Option labels (the tokens an LLM answers with when a step offers K options) and ragged option tables.
 
-Option i of a step is labelled ``LABELS[i]``: the digits "0".."9", then the capital letters "A".."Z".
-A step with K options uses the first K labels, so the paper's six BabyAI actions keep "0".."5". Each
-label must be one token of the model's tokenizer after the answer prefix (checked when the model loads,
+A step with K options labels them with one alphabet, in order: the digits "0".."9" for K <= 10 (so
+the paper's six BabyAI actions keep "0".."5"), the capitals "A".."Z" for 11 <= K <= 26. Each label must
+be one token of the model's tokenizer where the answer starts (checked when the model loads,
 :func:`cofine.scoring.check_option_tokens`), because g(a | ℓ) is read off the next-token logits there.
-K runs from ``MIN_OPTIONS`` (a choice needs two) to ``MAX_OPTIONS`` (the labels there are).
+The two alphabets are not mixed in one step: many tokenizers (Gemma's among them) keep a digit apart
+from the space before it but merge a letter with it (" A" is one token), so the answer position of
+digits and of letters can differ. K runs from ``MIN_OPTIONS`` (a choice needs two) to ``MAX_OPTIONS``.
 """
 
 from __future__ import annotations
@@ -15,9 +17,11 @@ import numpy as np
 
 from cofine.errors import CofineError
 
-LABELS: tuple[str, ...] = tuple("0123456789ABCDEFGHIJKLMNOPQRSTUVWXYZ")
+DIGITS: tuple[str, ...] = tuple("0123456789")
+LETTERS: tuple[str, ...] = tuple("ABCDEFGHIJKLMNOPQRSTUVWXYZ")
+ALPHABETS: dict[str, tuple[str, ...]] = {"digits": DIGITS, "letters": LETTERS}
 MIN_OPTIONS = 2
-MAX_OPTIONS = len(LABELS)
+MAX_OPTIONS = len(LETTERS)
 
 
 def check_num_options(k: object, where: str) -> int:
@@ -31,15 +35,20 @@ def check_num_options(k: object, where: str) -> int:
         )
     if k > MAX_OPTIONS:
         raise CofineError(
-            f"{where}: {k} options, more than the {MAX_OPTIONS} labels 0-9, A-Z; offer at most "
+            f"{where}: {k} options, more than the {MAX_OPTIONS} labels A-Z; offer at most "
             f"{MAX_OPTIONS} options per step (e.g. the expert's option plus a sample of the others)"
         )
     return k
 
 
+def alphabet_of(k: int) -> str:
+    """The alphabet of a step with ``k`` options: "digits" for k <= 10, else "letters"."""
+    return "digits" if check_num_options(k, "alphabet_of") <= len(DIGITS) else "letters"
+
+
 def labels_for(k: int) -> tuple[str, ...]:
-    """The labels of a step with ``k`` options: ``LABELS[:k]``."""
-    return LABELS[: check_num_options(k, "labels_for")]
+    """The labels of a step with ``k`` options: "0".."k-1" for k <= 10, else "A".. (k letters)."""
+    return ALPHABETS[alphabet_of(k)][:k]
 
 
 def pad_rows(rows: Sequence[Sequence[float]]) -> np.ndarray:
