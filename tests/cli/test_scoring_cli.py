@@ -85,11 +85,11 @@ def test_score_resumes_after_a_crash(dataset, tmp_path, monkeypatch):
     calls = {"n": 0}
     real = Scorer._run_batch
 
-    def crash_on_third(self, seqs):
+    def crash_on_third(self, seqs, ks):
         calls["n"] += 1
         if calls["n"] == 3:
             raise KeyboardInterrupt
-        return real(self, seqs)
+        return real(self, seqs, ks)
 
     monkeypatch.setattr(Scorer, "_run_batch", crash_on_third)
     assert main(args) == 130 and not out.exists()
