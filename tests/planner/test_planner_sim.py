@@ -125,3 +125,25 @@ def test_run_scenarios_resumes_after_a_kill(tmp_path):
     assert all(json.loads(line) for line in progress.read_text().splitlines())
     with pytest.raises(CofineError, match="different run"):
         run_scenarios(scen, uniform, 0.1, progress_path=progress, run_key={"run": 2})
+
+
+def test_simrobot_is_a_task_of_the_generic_loop_with_the_same_episodes():
+    from cofine.actions import ACTIONS
+    from cofine.planner import Task, run_task
+    from cofine.prompts import build_prompt
+
+    robot = SimRobot(ENV, 5, style="compact", expert=True)
+    assert isinstance(robot, Task) and tuple(robot.options) == ACTIONS
+    obs = robot.observe()
+    assert robot.prompt == build_prompt(obs.mission, obs.as_step(), [], 0, "compact")
+    ep = run_task(robot, lambda prompts, num_options: uniform(prompts), 0.1, OracleHelper())
+    other = SimRobot(ENV, 5)
+    legacy = run_episode(other, uniform, 0.1, OracleHelper(), style="compact", expert=BotExpert(other.env))
+    assert ep.outcome == "success" and ep.to_dict() == legacy.to_dict()
+    assert (
+        robot.done and robot.success and [s.expert_action for s in ep.steps] == [s.action for s in ep.steps]
+    )
+    robot.reset()  # back to the scenario's start, with a fresh expert
+    assert not robot.done and robot.prompt == SimRobot(ENV, 5, style="compact").prompt
+    again = run_task(robot, lambda prompts, num_options: uniform(prompts), 0.1, OracleHelper())
+    assert again.to_dict() == ep.to_dict()
