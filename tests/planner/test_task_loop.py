@@ -275,3 +275,28 @@ def test_step_records_and_the_log_carry_another_tasks_options(tmp_path):
 
 def test_the_task_docstring_example_runs():
     assert doctest.testmod(cofine.planner.task, raise_on_error=False).failed == 0
+
+
+def test_the_helper_pages_task_example_runs(tmp_path, monkeypatch):
+    """docs/helper.md's "Your own task" block, with the oracle answering instead of the terminal."""
+    import json
+    from pathlib import Path
+
+    page = (Path(__file__).parents[2] / "docs" / "helper.md").read_text(encoding="utf-8")
+    code = page.split("## Your own task (Python)")[1].split("```python\n")[1].split("```")[0]
+    assert "TerminalHelper())" in code
+    calib = {
+        "kind": "cofine-calibration",
+        "schema": 1,
+        "alpha": 0.05,
+        "delta": 0.0,
+        "qhat": 1.0,
+        "k": 20,
+        "n": 19,
+    }
+    (tmp_path / "calib.json").write_text(json.dumps(calib))
+    monkeypatch.chdir(tmp_path)
+    printed = []
+    run = compile(code.replace("TerminalHelper())", "OracleHelper())"), "helper.md", "exec")
+    exec(run, {"print": lambda *a: printed.append(a)})
+    assert printed == [("success", 2, [[0, 1], list(range(17))])]  # δ = 0: every option of each step
