@@ -36,6 +36,14 @@ def children(pid: int) -> list[int]:
     return kids
 
 
+def cmdline(pid: int) -> str:
+    """The command line of ``pid``, arguments joined by spaces; "" once it is gone."""
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace").strip()
+    except OSError:
+        return ""
+
+
 def cpu_seconds(pid: int) -> float:
     """CPU time (user + system) that process ``pid`` itself has used so far; 0.0 once it is gone."""
     try:

@@ -47,11 +47,11 @@ def test_each_task_runs_in_its_own_worker_after_init():
 
 
 def test_leaving_on_an_exception_terminates_the_running_workers():
-    t = time.monotonic()
     with pytest.raises(KeyboardInterrupt), worker_pool(2) as pool:
         fut = pool.submit(_sleep, 60)
         while not multiprocessing.active_children():
             time.sleep(0.05)
+        t = time.monotonic()  # the stop alone, not the start of the pool and its worker
         raise KeyboardInterrupt
     assert time.monotonic() - t < 30 and not multiprocessing.active_children()
     assert fut.done()

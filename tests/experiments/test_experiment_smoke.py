@@ -11,6 +11,7 @@ import pytest
 from cofine.cli.main import main
 from cofine.conformal import evaluate_sets
 from cofine.scores_file import as_arrays, read_scores
+from proctools import Clock, children, cmdline, cpu_seconds, wait_until
 
 pytestmark = pytest.mark.slow
 
@@ -144,6 +145,11 @@ def _grandchildren(pid: int) -> list[int]:
     return [p for p, parent in parents.items() if parents.get(parent) == pid]
 
 
+def _workers(pid: int) -> list[int]:
+    """The sweep's spawned worker processes (not its resource tracker)."""
+    return [c for c in children(pid) if "spawn_main" in cmdline(c)]
+
+
 def _stop_when(cmd: list[str], needle: str, how: str, wait_for_grandchildren: bool = False) -> str:
     """Start ``cmd`` in its own session and stop it as ``how`` says a few seconds after a stderr line holds
     ``needle`` (or once a worker has processes of its own); returns its stderr. It must exit 130."""
@@ -163,18 +169,18 @@ def _stop_when(cmd: list[str], needle: str, how: str, wait_for_grandchildren: bo
         else:
             raise AssertionError(f"the sweep ended before {needle!r}:\n{''.join(seen)}")
         if wait_for_grandchildren:  # the data sub-run's generation pool is up
-            t0 = time.monotonic()
-            while not _grandchildren(proc.pid):
-                assert time.monotonic() - t0 < 120, "".join(seen)
-                time.sleep(0.2)
-        else:
-            time.sleep(6)  # both workers are inside a sub-run (torch imported, tqdm's lock taken)
+            wait_until(lambda: _grandchildren(proc.pid), "a worker's generation pool starts", proc)
+        else:  # both workers are inside a sub-run (torch imported, tqdm's lock taken), however busy the CPU
+            wait_until(lambda: len(w := _workers(proc.pid)) >= 2 and all(cpu_seconds(p) >= 2 for p in w),
+                       "both workers have run 2 s", proc)  # fmt: skip
+        clock = Clock(proc)
         if how.startswith("SIGTERM"):
             proc.send_signal(signal.SIGTERM)
         else:
             os.killpg(proc.pid, signal.SIGINT)
         err = "".join(seen) + proc.stderr.read()
-        assert proc.wait(timeout=30) == 130, err
+        stopped_in = clock.until_exit(f"the sweep after {how}")
+        assert proc.wait() == 130 and stopped_in < 30, (stopped_in, err)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
