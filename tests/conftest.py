@@ -91,3 +91,28 @@ def _make_scores(path, n, seed=0, model="tiny:0", adapter=None, sharp=3.0):
 def make_scores():
     """Factory for synthetic scores files (see ``_make_scores``)."""
     return _make_scores
+
+
+def _mixed_k_episodes(n, seed, groups=("g",)):
+    """n episodes whose steps offer K = 2, 4, 6 and 17 options (17: letters), groups taken in turn."""
+    import random
+
+    from cofine.episodes import Episode, Step
+    from cofine.prompts import mcq_prompt
+
+    rng = random.Random(seed)
+    eps = []
+    for i in range(n):
+        steps = []
+        for k in (2, 4, 6, 17):
+            options = [f"item {j}" for j in rng.sample(range(40), k)]
+            prompt = mcq_prompt(f"Episode {i}: which item comes first?", options)
+            steps.append(Step(prompt, tuple(options), rng.randrange(k)))
+        eps.append(Episode(f"e{seed}-{i:02d}", groups[i % len(groups)], tuple(steps)))
+    return eps
+
+
+@pytest.fixture
+def mixed_k_episodes():
+    """Factory of episodes with K = 2, 4, 6, 17 in every episode (see ``_mixed_k_episodes``)."""
+    return _mixed_k_episodes

@@ -26,33 +26,17 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def _episodes_file(path, n, seed):
-    """Episodes with steps of K = 2, 4, 6 and 17 options (so every batch mixes K)."""
-    import random
-
-    from cofine.episodes import Episode, Step, write_episodes
-    from cofine.prompts import mcq_prompt
-
-    rng = random.Random(seed)
-    eps = []
-    for i in range(n):
-        steps = []
-        for k in (2, 4, 6, 17):
-            options = [f"item {j}" for j in rng.sample(range(40), k)]
-            steps.append(Step(mcq_prompt(f"Episode {i}: which item comes first?", options), tuple(options), rng.randrange(k)))
-        eps.append(Episode(f"e{seed}-{i}", "g", tuple(steps)))
-    write_episodes(path, eps)
-
-
 @pytest.mark.parametrize("kind", ["babyai", "episodes"])
-def test_two_process_ddp_matches_one_process(tmp_path, kind):
+def test_two_process_ddp_matches_one_process(tmp_path, kind, mixed_k_episodes):
     from cofine.envs import generate_dataset
 
     paths = {}
     for split, n in (("train", 6), ("cal", 4)):
         paths[split] = tmp_path / f"{split}.jsonl"
         if kind == "episodes":
-            _episodes_file(paths[split], n, seed=len(split))
+            from cofine.episodes import write_episodes
+
+            write_episodes(paths[split], mixed_k_episodes(n, len(split)))
             continue
         recs, _ = generate_dataset("babyai", split, n, seed=2, workers=1, progress=False)
         write_jsonl(paths[split], recs)

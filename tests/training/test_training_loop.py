@@ -243,30 +243,12 @@ def test_init_adapter_warm_starts_from_a_finished_run_and_checks_its_layout(data
         train(tiny_cfg(datasets, "lora.top_layers=1", f"init_adapter={tmp_path}"), tmp_path / "bad3")
 
 
-def _mixed_k_episodes(n, seed):
-    """Episodes whose steps offer K = 2, 4, 6 and 17 options (17: letters), in two groups."""
-    import random
-
-    from cofine.episodes import Episode, Step
-    from cofine.prompts import mcq_prompt
-
-    rng = random.Random(seed)
-    eps = []
-    for i in range(n):
-        steps = []
-        for k in (2, 4, 6, 17):
-            options = [f"item {j}" for j in rng.sample(range(40), k)]
-            steps.append(Step(mcq_prompt(f"Episode {i}: which item is even and smallest?", options), tuple(options), rng.randrange(k)))
-        eps.append(Episode(f"e{seed}-{i:02d}", "odd" if i % 2 else "even", tuple(steps)))
-    return eps
-
-
-def test_training_on_episodes_of_mixed_k_resumes_to_the_uninterrupted_result(tmp_path):
+def test_training_on_episodes_of_mixed_k_resumes_to_the_uninterrupted_result(tmp_path, mixed_k_episodes):
     """K = 2, 4, 6, 17 in one episode and so in one batch; a curriculum by group; stop, resume, same adapter."""
     from cofine.episodes import write_episodes
 
-    write_episodes(tmp_path / "train.jsonl", _mixed_k_episodes(6, 0))
-    write_episodes(tmp_path / "cal.jsonl", _mixed_k_episodes(4, 1))
+    write_episodes(tmp_path / "train.jsonl", mixed_k_episodes(6, 0, ("even", "odd")))
+    write_episodes(tmp_path / "cal.jsonl", mixed_k_episodes(4, 1, ("even", "odd")))
     cfg = tiny_cfg({"train": tmp_path / "train.jsonl", "cal": tmp_path / "cal.jsonl"},
                    "curriculum.families=[even, odd]", "curriculum.start_epochs=[1, 2]", "curriculum.retain=[100, 100]")
     straight = train(cfg, tmp_path / "straight")
