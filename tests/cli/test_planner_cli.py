@@ -71,7 +71,7 @@ def test_cofine_plan_cli_single_episode_prints_steps(tmp_path, monkeypatch, caps
     calib = make_calib(10)
     frames = tmp_path / "frames"
     capsys.readouterr()
-    argv = ["plan", "--calibration", str(calib), "--oracle", "--family", "GoTo", "--seed", "55"]
+    argv = ["plan", "--calibration", str(calib), "--model", "tiny", "--oracle", "--family", "GoTo", "--seed", "55"]
     assert main([*argv, "--frames", str(frames)]) == 0
     text = capsys.readouterr().out
     assert f"[{GOTO} seed 55] t=0" in text and "asked helper ->" in text and "GoTo: success, 2 steps" in text
@@ -84,12 +84,11 @@ def test_cofine_plan_asks_the_person_at_the_terminal(tmp_path, monkeypatch, caps
     answers = iter(["9", "1", "none"])
     monkeypatch.setattr("builtins.input", lambda prompt: next(answers))
     out = tmp_path / "plan.json"
-    assert (
-        main(["plan", "--calibration", str(calib), "--family", "GoTo", "--seed", "55", "--out", str(out)])
-        == 0
-    )
+    argv = ["plan", "--calibration", str(calib), "--model", "tiny", "--family", "GoTo", "--seed", "55"]
+    assert main([*argv, "--out", str(out)]) == 0
     text = capsys.readouterr().out
-    assert "the planner is not sure" in text and "please type one of 0/1/2/3/4/5" in text
+    assert "Episode 1 of 1, step 1: the planner is not sure" in text and "please type one of 0/1/2/3/4/5" in text
+    assert "Stop the whole run" not in text  # the only episode: "none" ends the run anyway
     # the scene before each question: grid, robot, legend, actions so far, the set with confidences
     assert text.count("0 1 2 3 4 5 6 7") == 2 and "= the robot at column 1, row 4, facing south" in text
     assert "= red ball (" in text and "actions so far (1): turn right" in text
@@ -148,27 +147,43 @@ def test_interventions_cli_bad_input(tmp_path, capsys):
     assert "help rate: 33.3% (1 help requests of 3 decisions)" in capsys.readouterr().out
 
 
-def test_cofine_plan_refuses_a_calibration_for_another_model(tmp_path, monkeypatch, capsys, tiny, make_calib):
-    monkeypatch.setattr(cofine.scoring, "load_model", lambda *a, **k: tiny)
-    calib = make_calib(10, model="embedded:gemma")
+def test_cofine_plan_refuses_a_calibration_for_another_model_before_the_weights_load(
+    tmp_path, monkeypatch, capsys, make_calib
+):
+    def no_weights(*a, **k):
+        raise AssertionError("the weights were loaded before the calibration was checked")
+
+    monkeypatch.setattr(cofine.scoring, "load_model", no_weights)
+    calib = make_calib(10, model="tiny:1")
+    log = tmp_path / "run" / "interventions.jsonl"
     capsys.readouterr()
-    assert main(["plan", "--calibration", str(calib), "--oracle"]) == 2
+    argv = ["plan", "--calibration", str(calib), "--model", "tiny", "--web", "--port", "0"]
+    assert main([*argv, "--interventions", str(log)]) == 2
     err = capsys.readouterr().err
-    assert "model 'embedded:gemma' vs loaded 'tiny:0'" in err and "--allow-mismatch" in err
+    assert err.startswith("cofine: error: calibration") and err.count("\n") == 1
+    assert "model 'tiny:1' vs requested 'tiny:0'" in err and "--allow-mismatch" in err
+    assert not log.parent.exists()  # refused before the log (and the port) were opened
+    # an adapter is compared by the identity of its files, also without loading it
+    adapter = tmp_path / "adapter"
+    adapter.mkdir()
+    (adapter / "adapter_model.safetensors").write_bytes(b"weights")
+    assert main(["plan", "--calibration", str(make_calib(10)), "--model", "tiny", "--adapter", str(adapter)]) == 2
+    assert "adapter None vs requested 'adapter:adapter@" in capsys.readouterr().err
 
 
-def test_plan_identity_check_uses_the_calibration_file_rule(tiny, capsys):
+def test_plan_identity_check_uses_the_calibration_file_rule(capsys):
     from cofine.cli.plan import _check_identity
     from cofine.errors import CofineError
 
+    now = {"model": "tiny:0", "adapter": None}
     same = {"model": "tiny:0", "adapter": None, "prompt_style": None}  # a calibration without a style fits any
-    _check_identity(same, tiny, "compact", "c.json", allow=False)
-    with pytest.raises(CofineError, match="model None vs loaded 'tiny:0'"):  # a record without "model"
-        _check_identity({"adapter": None}, tiny, "paper", "c.json", allow=False)
+    _check_identity(same, now, "compact", "c.json", allow=False)
+    with pytest.raises(CofineError, match="model None vs requested 'tiny:0'"):  # a record without "model"
+        _check_identity({"adapter": None}, now, "paper", "c.json", allow=False)
     other = {**same, "adapter": "adapter:a@1", "prompt_style": "paper"}
-    _check_identity(other, tiny, "compact", "c.json", allow=True)
+    _check_identity(other, now, "compact", "c.json", allow=True)
     err = capsys.readouterr().err
-    assert "adapter 'adapter:a@1' vs loaded None; prompt_style 'paper' vs loaded 'compact'" in err
+    assert "adapter 'adapter:a@1' vs requested None; prompt_style 'paper' vs requested 'compact'" in err
     assert "(allowed by --allow-mismatch)" in err
 
 
@@ -190,7 +205,7 @@ def test_cofine_plan_bad_input(tmp_path, capsys, make_calib):
         (["--calibration", str(calib), "--interventions", str(calib)], "not a cofine interventions log"),
     ]
     for extra, match in cases:
-        assert main(["plan", *extra]) == 2, extra
+        assert main(["plan", "--model", "tiny", *extra]) == 2, extra
         err = capsys.readouterr().err
         assert err.startswith("cofine: error:") and match in err, (extra, err)
 
@@ -201,3 +216,27 @@ def test_plan_dataset_listing_a_scenario_twice_is_refused(tmp_path, capsys, make
     argv = ["plan", "--calibration", str(make_calib(10)), "--model", "tiny", "--oracle", "--dataset", str(dataset)]
     assert main(argv) == 2
     assert f"lists scenario ('{GOTO}', 5) twice" in capsys.readouterr().err
+
+
+def test_none_offers_to_stop_the_run_and_the_same_command_resumes(tmp_path, monkeypatch, capsys, tiny, make_calib):
+    monkeypatch.setattr(cofine.scoring, "load_model", lambda *a, **k: tiny)
+    calib = make_calib(10)  # δ = 0: every set is full
+    out = tmp_path / "plan.json"
+    argv = ["plan", "--calibration", str(calib), "--model", "tiny", "--family", "GoTo", "--seed", "34", "--n", "2"]
+    answers = iter(["none", "y"])  # halt episode 1, then yes: stop the run
+    monkeypatch.setattr("builtins.input", lambda prompt: next(answers))
+    capsys.readouterr()
+    assert main([*argv, "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "Episode 1 of 2, step 1: the planner is not sure" in text
+    assert "the robot stops in this episode only; 1 more episode of 2 follow" in text
+    assert "stopped at your request after episode 1 of 2; episodes 2-2 were not run" in text
+    assert "Episode 2 of 2" not in text and not out.exists()
+    assert "answers: 1 (0 chosen, 1 halted, 0 abandoned)" in text
+    # the same command resumes with episode 2, which knows it is episode 2 of 2
+    answers = iter(["none"])
+    assert main([*argv, "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "Episode 2 of 2, step 1" in text and "Episode 1 of 2" not in text and "Stop the whole run" not in text
+    res = json.loads(out.read_text())
+    assert [(e["seed"], e["outcome"]) for e in res["episodes"]] == [(34, "helper_halted"), (35, "helper_halted")]

@@ -226,3 +226,38 @@ def test_terminal_helper_none_halts_the_robot():
     helper = TerminalHelper(read=lambda p: "none", out=io.StringIO())
     ep = run_episode(robot, table_scorer({"mission 0": [ambiguous]}, []), 0.3, helper)
     assert isinstance(ep, Episode) and ep.outcome == "helper_halted" and robot.executed == []
+
+
+def test_terminal_question_names_the_episode_and_none_offers_to_stop_the_run():
+    scenarios = [("fake/Line-v0", 0), ("fake/Line-v0", 1), ("fake/Line-v0", 2)]
+    req = HelpRequest(
+        t=0, mission="go", candidates=(0, 2), probs=np.array([0.4, 0, 0.5, 0, 0, 0.1]), env_id="fake/Line-v0", seed=1
+    )
+    prompts: list[str] = []
+
+    def reader(*answers):
+        it = iter(answers)
+        return lambda prompt: prompts.append(prompt) or next(it)
+
+    out = io.StringIO()
+    helper = TerminalHelper(read=reader("2"), out=out, scenarios=scenarios)
+    assert helper.ask(req) == 2
+    assert "Episode 2 of 3, step 1: the planner is not sure. Mission: go" in out.getvalue()
+    assert "or 'none' to stop the robot in this episode]" in prompts[-1]
+    # "none" stops this episode only, says so, and offers to stop the run; the default is to go on
+    out = io.StringIO()
+    helper = TerminalHelper(read=reader("none", ""), out=out, scenarios=scenarios)
+    assert helper.ask(req) is None and not helper.stop_requested
+    assert "the robot stops in this episode only; 1 more episode of 3 follow" in out.getvalue()
+    assert prompts[-1] == "Stop the whole run as well (episodes 3-3 are not run)? [y/N]: "
+    helper = TerminalHelper(read=reader("n", "y"), out=io.StringIO(), scenarios=scenarios)
+    assert helper.ask(req) is None and helper.stop_requested
+    # the last episode (or a helper that does not know the run): nothing to offer
+    last = HelpRequest(0, "go", (0, 2), req.probs, env_id="fake/Line-v0", seed=2)
+    out = io.StringIO()
+    helper = TerminalHelper(read=reader("none"), out=out, scenarios=scenarios)
+    assert helper.ask(last) is None and "Episode 3 of 3, step 1" in out.getvalue()
+    assert "Stop the whole run" not in prompts[-1] and not helper.stop_requested
+    out = io.StringIO()
+    assert TerminalHelper(read=reader("none"), out=out).ask(req) is None
+    assert "Step 1: the planner is not sure" in out.getvalue() and "or 'none' to stop the robot]" in prompts[-1]

@@ -57,6 +57,8 @@ def test_ctrl_c_stops_the_server_at_once_with_the_log_flushed(tmp_path, make_sco
     # time (proctools.Clock: what a starved shared CPU adds is not counted); idle, it takes about 1 s.
     assert stopped_in < 60, stopped_in
     lines = [json.loads(x) for x in log.read_text().splitlines()]  # every answer given is on disk, whole
-    assert len(lines) == 1 and lines[0]["choice"] == plan[0] and lines[0]["agrees_with_expert"] is True
+    assert len(lines) == 2 and lines[0]["choice"] == plan[0] and lines[0]["agrees_with_expert"] is True
+    # the question open at Ctrl-C is abandoned, and the log says why: the run was stopped
+    assert (lines[1]["outcome"], lines[1]["reason"], lines[1]["step"]) == ("abandoned", "stopped", 1)
     with pytest.raises(OSError):  # the server is gone
         socket.create_connection(("127.0.0.1", port), timeout=2)

@@ -15,7 +15,13 @@ import pytest
 
 from cofine.errors import CofineError
 from cofine.planner import HelpAbandoned, HelpRequest, Scene
-from cofine.planner.interventions import InterventionLog, LoggingHelper, read_log, summarize_log
+from cofine.planner.interventions import (
+    InterventionLog,
+    LoggingHelper,
+    format_summary,
+    read_log,
+    summarize_log,
+)
 from cofine.webhelp import WebHelper, WebServer, bind_socket, is_loopback
 from cofine.webhelp.page import PAGE
 
@@ -100,29 +106,96 @@ def test_state_answers_once_and_refuses_stale_and_repeated_answers():
     assert helper.poll()["status"] == "acting"
 
 
-def test_state_abandons_when_the_page_goes_quiet_or_says_goodbye():
+def test_a_closed_page_leaves_the_question_open_until_a_timeout():
     clock = Clock()
-    helper = WebHelper(1, abandon_after=10, leave_grace=3, clock=clock)
-    th, res = ask_in_thread(helper, request())  # ask_in_thread's polls make the page "seen"
+    helper = WebHelper(1, abandon_after=10, clock=clock)
+    th, res = ask_in_thread(helper, request())  # ask_in_thread's polls make a page "seen"
+    qid = helper.poll()["question"]["id"]
+    # the page is closed (a tab, a link preview, a screenshot): nothing polls for 9 s, the question waits
     clock.t += 9
     time.sleep(0.4)
-    assert "error" not in res  # not yet: 9 s < 10 s
-    clock.t += 2
-    th.join(5)
-    assert isinstance(res.get("error"), HelpAbandoned)
-    # a page that never came is waited for (the next episode waits for a new page)
-    helper2 = WebHelper(1, abandon_after=10, clock=clock)
-    th2, res2 = ask_in_thread(helper2, request())
-    helper2.leave()  # pagehide beacon ...
-    clock.t += 1
-    helper2.poll()  # ... but a reload polls again within the grace: still there
-    clock.t += 5
+    assert "error" not in res
+    state = helper.poll()  # a page opened again on the same URL gets the same open question
+    assert state["status"] == "asking" and state["question"]["id"] == qid
+    clock.t += 9  # 9 s since that poll: still open
     time.sleep(0.4)
-    assert "error" not in res2
-    helper2.leave()
-    clock.t += 4
+    assert "error" not in res and helper.answer(qid, 2) == (True, "ok")
+    th.join(5)
+    assert res == {"answer": 2}
+    # no page for longer than abandon_after: abandoned, and the error says why (a timeout)
+    th, res = ask_in_thread(helper, request(t=1))
+    clock.t += 11
+    th.join(5)
+    error = res.get("error")
+    assert isinstance(error, HelpAbandoned) and error.reason == "timeout" and "for 10 s" in str(error)
+    assert helper.last_abandoned == "timeout"
+    # after a timeout the next question waits for a page, however long that takes
+    th, res = ask_in_thread(helper, request(t=2))  # (its polls: a page came back)
+    clock.t += 5
+    helper.poll()
+    clock.t += 9  # counted from the last poll, not from when the question was asked
+    time.sleep(0.4)
+    assert "error" not in res
+    helper.answer(helper.poll()["question"]["id"], None)
+    th.join(5)
+    assert res == {"answer": None}
+    # a page that never came is waited for: the timeout counts only once a page has been seen
+    helper2 = WebHelper(1, abandon_after=10, clock=clock)
+    result: dict = {}
+    th2 = threading.Thread(target=lambda: result.update(answer=helper2.ask(request())), daemon=True)
+    th2.start()
+    clock.t += 1000
+    time.sleep(0.6)
+    assert th2.is_alive() and result == {}
+    helper2.answer(helper2.poll()["question"]["id"], 0)
     th2.join(5)
-    assert isinstance(res2.get("error"), HelpAbandoned)
+    assert result == {"answer": 0}
+
+
+def test_the_log_says_why_a_question_was_abandoned(tmp_path):
+    log = InterventionLog(tmp_path / "log.jsonl")
+
+    class TimesOut:
+        def ask(self, req):
+            raise HelpAbandoned("no page", reason="timeout")
+
+    class CtrlC:
+        def ask(self, req):
+            raise KeyboardInterrupt
+
+    with pytest.raises(HelpAbandoned):
+        LoggingHelper(TimesOut(), log, "r1", "web").ask(request())
+    with pytest.raises(KeyboardInterrupt):  # the run is stopped: the open question is on disk first
+        LoggingHelper(CtrlC(), log, "r1", "terminal").ask(request(t=1))
+    log.close()
+    lines = read_log(tmp_path / "log.jsonl")
+    assert [(x["outcome"], x["reason"], x["step"]) for x in lines] == [
+        ("abandoned", "timeout", 0),
+        ("abandoned", "stopped", 1),
+    ]
+    s = summarize_log(lines)
+    assert s["n_abandoned"] == 2 and s["abandoned_reasons"] == {"stopped": 1, "timeout": 1}
+    assert "answers: 2 (0 chosen, 0 halted, 2 abandoned: stopped 1, timeout 1)" in format_summary(s)
+
+
+def test_payload_numbers_the_grid_and_labels_the_options_and_episodes():
+    scenarios = [("cofine/BabyAI-GoTo-v0", 54), ("cofine/BabyAI-GoTo-v0", 55)]
+    helper = WebHelper(2, scenarios=scenarios)
+    th, _ = ask_in_thread(helper, request())
+    state = helper.poll()
+    qs = state["question"]
+    # the grid as at the terminal: a row of column numbers, each row headed by its number
+    assert qs["grid"].splitlines() == ["    0 1 2", "  0 # # # ", "  1 # v . ", "  2 # # # "]
+    assert [o["label"] for o in qs["options"]] == ["0", "2", "1", "3", "4", "5"]
+    assert state["episode"] == 2 and state["episodes_done"] == 1  # seed 55 is episode 2 of 2 (a resumed run)
+    helper.answer(qs["id"], 0)
+    th.join(5)
+    letters = HelpRequest(0, "", (0, 11), np.full(12, 1 / 12), options=tuple(f"shelf {i}" for i in range(12)))
+    th, _ = ask_in_thread(helper, letters)
+    qs = helper.poll()["question"]
+    assert sorted(o["label"] for o in qs["options"]) == list("ABCDEFGHIJKL") and qs["grid"] is None
+    helper.answer(qs["id"], 11)
+    th.join(5)
 
 
 def _get(url, data=None, headers=None):

@@ -68,9 +68,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     h.add_argument(
         "--abandon-after",
         type=float,
-        default=120.0,
+        default=600.0,
         metavar="S",
-        help="--web: an episode whose page has been gone this many seconds is recorded as abandoned (default 120)",
+        help="--web: an open question that no page has watched for this many seconds is abandoned "
+        "(reason timeout; default 600); a closed page may be reopened until then",
     )
     p.set_defaults(func=run)
 
@@ -104,13 +105,30 @@ def _scenarios(args: argparse.Namespace) -> list[tuple[str, int]]:
     return [(eid, args.seed + i) for i in range(args.n or 1)]
 
 
-def _check_identity(rec: dict, loaded, style: str, calib: str, allow: bool) -> None:
-    """Refuse (or with ``allow`` warn about) a calibration made for another model, adapter or style."""
+def _requested_identity(args: argparse.Namespace) -> dict:
+    """The model's and the adapter's identities from --model/--adapter without loading any weights
+    (config, tokenizer, the adapter's files); the adapter is left out where its folder is not one
+    (load_model then says what is wrong with it)."""
+    from cofine.scoring.models import check_model
+
+    now = {"model": check_model(args.model)}
+    if args.adapter is None:
+        now["adapter"] = None
+    elif Path(args.adapter).expanduser().is_dir():
+        from cofine.scoring.adapter_file import adapter_identity
+
+        now["adapter"] = adapter_identity(Path(args.adapter).expanduser())
+    return now
+
+
+def _check_identity(rec: dict, now: dict, style: str, calib: str, allow: bool) -> None:
+    """Refuse (or with ``allow`` warn about) a calibration made for another model, adapter or style;
+    ``now`` holds the run's "model" and "adapter" identities (:func:`_requested_identity`)."""
     from cofine.conformal.calibration_file import IDENTITY_KEYS, identity_mismatch
 
-    now = {"model": loaded.identity, "adapter": loaded.adapter_identity, "prompt_style": style}
-    # a field the calibration lacks counts as null: a record without "model" does not fit a loaded model
-    diffs = identity_mismatch({k: rec.get(k) for k in IDENTITY_KEYS}, now, b_name="loaded")
+    now = {**now, "prompt_style": style}
+    # a field the calibration lacks counts as null: a record without "model" does not fit any model
+    diffs = identity_mismatch({k: rec.get(k) for k in IDENTITY_KEYS}, now, b_name="requested")
     if not diffs:
         return
     msg = f"calibration {calib} was made for another setup: {'; '.join(diffs)}"
@@ -170,19 +188,21 @@ def run(args: argparse.Namespace) -> int:
         allow_remote=args.allow_remote,
         abandon_after=args.abandon_after,
         ids=args.scenario_ids,
+        scenarios=scenarios,
     )
+    # before the port, the log and the weights: a calibration for another model is refused at once
+    _check_identity(rec, _requested_identity(args), style, args.calibration, args.allow_mismatch)
     with session:  # binds the port and opens the log before the model loads; always closes both
         return _run(args, cal, rec, style, out, scenarios, session)
 
 
 def _run(args, cal, rec, style: str, out: Path | None, scenarios, session) -> int:
     from cofine.planner.batch import run_scenarios
-    from cofine.planner.interventions import format_summary, read_log, summarize_log
+    from cofine.planner.interventions import format_summary, summarize_log
     from cofine.planner.loop import summarize
     from cofine.scoring import Scorer, load_model
 
     loaded = load_model(args.model, args.adapter, args.device, args.dtype)
-    _check_identity(rec, loaded, style, args.calibration, args.allow_mismatch)
     scorer = Scorer(loaded, batch_size=args.batch_size, progress=False)
     many = len(scenarios) > 1
     verbose = args.verbose or not many
@@ -200,12 +220,20 @@ def _run(args, cal, rec, style: str, out: Path | None, scenarios, session) -> in
         if verbose:
             print(f"[{scen[0]} seed {scen[1]}] {step.describe()}", flush=True)
 
+    finished: list = []  # the episodes this command ran (a resumed run's earlier ones are not here)
+
     def on_episode(ep) -> None:
         n = len(ep.steps)
-        print(f"seed {ep.seed} {ep.family or ''}: {ep.outcome}, {n} step{'s' * (n != 1)}, {ep.n_help} helped")
+        outcome = ep.outcome
+        if outcome == "abandoned" and session.abandoned_reason == "timeout":
+            outcome += f" (timeout: no page watched the question for {args.abandon_after:g} s)"
+        print(f"seed {ep.seed} {ep.family or ''}: {outcome}, {n} step{'s' * (n != 1)}, {ep.n_help} helped")
         print(f"  mission: {ep.mission}")
         session.on_episode(ep)
         write(ep)
+        finished.append(ep)
+        if session.stop_requested and _position(ep, scenarios) < len(scenarios):
+            raise _RunStopped  # after the episode is in the progress file and the log
 
     write = _writer(args, many)
     run_key = {
@@ -218,32 +246,35 @@ def _run(args, cal, rec, style: str, out: Path | None, scenarios, session) -> in
         "scenarios": [list(s) for s in scenarios],
     }
     progress = out.with_name(out.name + ".partial.jsonl") if out is not None else None
-    episodes = run_scenarios(
-        scenarios,
-        scorer.score_prompts,
-        cal.delta,
-        helper=session.helper,
-        oracle=False,
-        experts=True,  # the expert's action is logged beside a person's answer, never shown to them
-        style=style,
-        max_steps=args.max_steps,
-        batch_episodes=args.batch_episodes if args.oracle else 1,
-        render=bool(args.gif or args.frames),
-        progress_path=progress,
-        run_key=run_key,
-        fresh=args.overwrite,
-        on_step=on_step,
-        on_episode=on_episode,
-    )
+    try:
+        episodes = run_scenarios(
+            scenarios,
+            scorer.score_prompts,
+            cal.delta,
+            helper=session.helper,
+            oracle=False,
+            experts=True,  # the expert's action is logged beside a person's answer, never shown to them
+            style=style,
+            max_steps=args.max_steps,
+            batch_episodes=args.batch_episodes if args.oracle else 1,
+            render=bool(args.gif or args.frames),
+            progress_path=progress,
+            run_key=run_key,
+            fresh=args.overwrite,
+            on_step=on_step,
+            on_episode=on_episode,
+        )
+    except _RunStopped:
+        return _stopped(_position(finished[-1], scenarios), len(scenarios), session, progress)
     summary = summarize(episodes)
-    session.finish(summary)
+    mine = _interventions_of_run(session)
+    session.finish(summary, format_summary(summarize_log(mine)).splitlines() if mine else ())
     print(
         f"\nclosed loop over {summary['n_episodes']} episode(s): success {100 * summary['success_rate']:.1f}%, "
         f"help rate {100 * summary['help_rate']:.1f}% of {summary['n_steps']} steps, mean set size "
         f"{summary['set_size']:.3f}, autonomous success {100 * summary['autonomous_success_rate']:.1f}%"
     )
     print(f"outcomes: {summary['outcomes']}")
-    mine = [r for r in read_log(session.log.path) if r.get("run") == session.run_id] if session.log else []
     if mine:
         print(f"interventions of this run ({session.log.path}, run {session.run_id}):")
         print(format_summary(summarize_log(mine)))
@@ -268,4 +299,36 @@ def _run(args, cal, rec, style: str, out: Path | None, scenarios, session) -> in
         if progress is not None and progress.exists():
             progress.unlink()
         print(f"-> {out}")
+    return 0
+
+
+def _position(ep, scenarios: list) -> int:
+    """The episode's number k (1-based) among the run's scenarios, also when the run was resumed."""
+    return scenarios.index((ep.env_id, ep.seed)) + 1
+
+
+class _RunStopped(Exception):
+    """The person asked to stop the run (at the terminal, after "none"): no further episode starts."""
+
+
+def _interventions_of_run(session) -> list[dict]:
+    from cofine.planner.interventions import read_log
+
+    if session.log is None:
+        return []
+    return [r for r in read_log(session.log.path) if r.get("run") == session.run_id]
+
+
+def _stopped(k: int, n: int, session, progress: Path | None) -> int:
+    """The run stopped at the person's request after episode k of n: what was done, and how to go on
+    (--out is not written: the run is not complete)."""
+    from cofine.planner.interventions import format_summary, summarize_log
+
+    print(f"\nstopped at your request after episode {k} of {n}; episodes {k + 1}-{n} were not run")
+    if progress is not None and progress.exists():
+        print(f"the finished episodes are kept in {progress}: the same command resumes with the rest")
+    mine = _interventions_of_run(session)
+    if mine:
+        print(f"interventions of this run ({session.log.path}, run {session.run_id}):")
+        print(format_summary(summarize_log(mine)))
     return 0

@@ -7,7 +7,7 @@ actually taken each step, so it replans from wherever the planner has led the ro
 from __future__ import annotations
 
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol, TextIO
 
@@ -71,7 +71,15 @@ class HelpRequest:
 
 
 class HelpAbandoned(Exception):  # noqa: N818 - an outcome, not a failure
-    """Raised by a helper whose person went away (e.g. the browser was closed): the episode is abandoned."""
+    """Raised by a helper whose question can no longer be answered: the episode is abandoned.
+
+    ``reason`` says why, as the interventions log records it: "timeout" (nobody watched the open
+    question for the helper's time limit) or "stopped" (the run was stopped while it was open).
+    """
+
+    def __init__(self, message: str = "", reason: str | None = None):
+        super().__init__(message)
+        self.reason = reason
 
 
 class Helper(Protocol):
@@ -94,11 +102,13 @@ class OracleHelper:
 HALT_WORDS = ("none", "n", "stop", "q", "quit")
 
 
-def describe_request(request: HelpRequest) -> str:
+def describe_request(request: HelpRequest, episode: tuple[int, int] | None = None) -> str:
     """The text a person reads before answering: the scene (or, without one and without a mission, the
-    prompt), then the step's options under their labels, C(t)'s members first and marked ``*``."""
+    prompt), then the step's options under their labels, C(t)'s members first and marked ``*``.
+    ``episode`` = (k, n) heads it "Episode k of n, step t"."""
     mission = f" Mission: {request.mission}" if request.mission else ""
-    lines = [f"\nStep {request.t + 1}: the planner is not sure.{mission}"]
+    where = f"Episode {episode[0]} of {episode[1]}, step" if episode else "Step"
+    lines = [f"\n{where} {request.t + 1}: the planner is not sure.{mission}"]
     if request.scene is not None:
         lines.append(request.scene.text())
     elif request.prompt and not request.mission:
@@ -122,27 +132,45 @@ class TerminalHelper:
 
     Members of C(t) are listed first and marked; an option outside the set may be chosen too. Letter
     labels may be typed in either case, except that a lone "n" or "q" means "none" ("N", "Q" choose).
+
+    ``scenarios``, the run's (env_id, seed) pairs in order, let a question say "episode k of n" and let
+    "none", which stops the robot in this episode only, offer to stop the run as well: a "y" sets
+    :attr:`stop_requested` (the caller ends the run after this episode; ``cofine plan`` does).
     """
 
-    def __init__(self, read: Callable[[str], str] | None = None, out: TextIO | None = None):
+    def __init__(
+        self,
+        read: Callable[[str], str] | None = None,
+        out: TextIO | None = None,
+        scenarios: Sequence[tuple[str | None, int | None]] | None = None,
+    ):
         self.read = read  # None: the builtin input(), looked up when asking
         self.out = out
+        self.scenarios = list(scenarios) if scenarios is not None else None
+        self.stop_requested = False
+
+    def episode_of(self, request: HelpRequest) -> tuple[int, int] | None:
+        """(k, n): the request's episode among the run's scenarios, 1-based; None when unknown."""
+        if not self.scenarios or (request.env_id, request.seed) not in self.scenarios:
+            return None
+        return self.scenarios.index((request.env_id, request.seed)) + 1, len(self.scenarios)
 
     def ask(self, request: HelpRequest) -> int | None:
         out = self.out or sys.stdout
-        print(describe_request(request), file=out, flush=True)
+        episode = self.episode_of(request)
+        print(describe_request(request, episode), file=out, flush=True)
         labels = request.labels
         members = "/".join(labels[a] for a in request.candidates)
         span = f"{labels[0]}-{labels[-1]}"
+        halt = "to stop the robot" + (" in this episode" if episode and episode[1] > 1 else "")
         while True:
             try:
-                raw = (self.read or input)(
-                    f"Which action is right? [{members} in the set, any of {span}, or 'none' to stop the robot]: "
-                ).strip()
+                raw = self._read(f"Which action is right? [{members} in the set, any of {span}, or 'none' {halt}]: ")
             except EOFError:
                 return None
             choice = labels.index(raw) if raw in labels else None  # "N" is a label, "n" means none
             if choice is None and raw.lower() in HALT_WORDS:
+                self._offer_stop(episode, out)
                 return None
             if choice is None:
                 choice = request.choice_of(raw.lower() if labels[0].isdigit() else raw)
@@ -151,6 +179,27 @@ class TerminalHelper:
                     print(f"  {raw} ({request.options[choice]}) is outside the set; executing it", file=out)
                 return choice
             print(f"  please type one of {members} (or another action {span}) or 'none'", file=out)
+
+    def _read(self, prompt: str) -> str:
+        return (self.read or input)(prompt).strip()
+
+    def _offer_stop(self, episode: tuple[int, int] | None, out: TextIO) -> None:
+        """After "none": say that it ends this episode only, and offer to stop the whole run."""
+        if episode is None or episode[0] >= episode[1]:
+            return  # the last (or only) episode: stopping it ends the run anyway
+        k, n = episode
+        left = n - k
+        print(
+            f"  the robot stops in this episode only; {left} more episode{'s' * (left != 1)} of {n} follow",
+            file=out,
+        )
+        try:
+            raw = self._read(f"Stop the whole run as well (episodes {k + 1}-{n} are not run)? [y/N]: ")
+        except EOFError:
+            raw = ""
+        if raw.lower() in ("y", "yes"):
+            self.stop_requested = True
+            print("  stopping the run after this episode", file=out, flush=True)
 
 
 class BotExpert:

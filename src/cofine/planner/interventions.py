@@ -123,14 +123,19 @@ class LoggingHelper:
         start = time.monotonic()
         try:
             answer = self.helper.ask(request)
-        except HelpAbandoned:
-            self._write(request, None, "abandoned", time.monotonic() - start)
+        except HelpAbandoned as e:
+            self._write(request, None, "abandoned", time.monotonic() - start, e.reason)
+            raise
+        except KeyboardInterrupt:  # Ctrl-C while the question was open: on disk before the run ends
+            self._write(request, None, "abandoned", time.monotonic() - start, "stopped")
             raise
         outcome = "halted" if answer is None else "chose"
         self._write(request, answer, outcome, time.monotonic() - start)
         return answer
 
-    def _write(self, req: HelpRequest, answer: int | None, outcome: str, elapsed: float) -> None:
+    def _write(
+        self, req: HelpRequest, answer: int | None, outcome: str, elapsed: float, reason: str | None = None
+    ) -> None:
         measured = getattr(self.helper, "last_response_s", None)
         cset = [int(a) for a in req.candidates]
         record = {
@@ -155,6 +160,8 @@ class LoggingHelper:
             else int(answer) == req.expert_action,
             "response_s": round(float(measured if measured is not None else elapsed), 3),
         }
+        if outcome == "abandoned":  # why nobody answered: "timeout" or "stopped" (the run was stopped)
+            record["reason"] = reason
         if tuple(req.options) != ACTIONS:  # another task's options: the indices above refer to them
             record["options"] = list(req.options)
         self.log.append(record)
@@ -237,6 +244,9 @@ def summarize_log(records: Sequence[dict], run: str | None = None) -> dict:
         "n_chosen": len(chosen),
         "n_halted": sum(r["outcome"] == "halted" for r in answers),
         "n_abandoned": sum(r["outcome"] == "abandoned" for r in answers),
+        "abandoned_reasons": dict(
+            Counter(r.get("reason") or "unknown" for r in answers if r["outcome"] == "abandoned")
+        ),
         "n_outside_set": sum(not r["in_set"] for r in chosen),
         "outside_set_rate": rate(sum(not r["in_set"] for r in chosen), len(chosen)),
         "expert_agreement": rate(sum(r["choice"] == r["expert_action"] for r in graded), len(graded)),
@@ -253,11 +263,13 @@ def format_summary(s: Mapping) -> str:
         return "n/a" if x is None else f"{100 * x:.1f}%"
 
     med = s["median_response_s"]
+    why = ", ".join(f"{k} {v}" for k, v in sorted(s.get("abandoned_reasons", {}).items()))
     return "\n".join(
         [
             f"episodes: {s['n_episodes']} ({pct(s['success_rate'])} success; outcomes {s['episode_outcomes']})",
             f"help rate: {pct(s['help_rate'])} ({s['n_help_requests']} help requests of {s['n_decisions']} decisions)",
-            f"answers: {s['n_answers']} ({s['n_chosen']} chosen, {s['n_halted']} halted, {s['n_abandoned']} abandoned)",
+            f"answers: {s['n_answers']} ({s['n_chosen']} chosen, {s['n_halted']} halted, {s['n_abandoned']} abandoned"
+            + (f": {why})" if why else ")"),
             f"outside the set: {pct(s['outside_set_rate'])} of choices ({s['n_outside_set']})",
             f"agreement with the expert: {pct(s['expert_agreement'])}",
             f"median response time: {'n/a' if med is None else f'{med:.2f} s'}",

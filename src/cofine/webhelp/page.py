@@ -2,8 +2,11 @@
 
 The script reads the token from its own URL and sends it with every request; it polls ``/api/state``
 about once a second (the server's heartbeat), shows the frame, the scene and the step's options as
-buttons under their labels (C(t) highlighted), and posts the chosen option's index with the question's
-id (buttons are disabled on the first click).
+buttons under their labels (C(t) highlighted, each with a confidence bar on a fixed scale of 0 to 1),
+and posts the chosen option's index with the question's id (buttons are disabled on the first click).
+An option's key answers too: its digit (0-9), or its letter in either case for steps labelled A-Z.
+Closing the page leaves the question open: a page opened on the same URL shows it again. At the end
+the scene is taken away and the run's summary is shown with the answers' summary the terminal prints.
 """
 
 PAGE = """<!doctype html>
@@ -25,12 +28,21 @@ section { background: #fff; border-radius: 8px; padding: 14px 18px; box-shadow: 
 pre { font-size: 13px; line-height: 1.15; margin: 8px 0; }
 .mission { font-size: 18px; font-weight: 600; margin: 4px 0 10px; }
 .meta { color: #555; margin: 2px 0; }
-button.opt { display: flex; justify-content: space-between; width: 100%; margin: 6px 0; padding: 10px 12px;
-  font-size: 16px; border-radius: 6px; border: 1px solid #999; background: #fafafa; cursor: pointer; }
+button.opt { display: flex; justify-content: space-between; align-items: center; gap: 12px; width: 100%;
+  margin: 6px 0; padding: 10px 12px; font-size: 16px; border-radius: 6px; border: 1px solid #999;
+  background: #fafafa; cursor: pointer; text-align: left; }
+button.opt .key { display: inline-block; min-width: 1.4em; padding: 0 4px; margin-right: 6px; text-align: center;
+  font-family: ui-monospace, monospace; border: 1px solid #777; border-radius: 4px; background: #fff; }
+button.opt .conf { display: flex; align-items: center; gap: 8px; font-variant-numeric: tabular-nums; }
 button.opt.in-set { border: 2px solid #1565c0; background: #e3f2fd; font-weight: 600; }
 button.opt:disabled { opacity: .5; cursor: default; }
+button.opt.pressed { outline: 3px solid #ef6c00; opacity: 1; }
 button.halt { margin-top: 12px; padding: 8px 12px; background: #ffebee; border: 1px solid #c62828; border-radius: 6px; }
-.bar { display: inline-block; height: 8px; background: #1565c0; border-radius: 4px; margin-left: 8px; vertical-align: middle; }
+/* the confidence bar: a fixed track for g = 0..1, filled to g, so that bars compare across options */
+.track { display: inline-block; width: 160px; height: 12px; background: #dde3e8; border-radius: 6px; overflow: hidden; }
+.bar { display: block; height: 100%; background: #1565c0; }
+button.opt:not(.in-set) .bar { background: #78909c; }
+.keys { color: #555; font-size: 14px; }
 #status { font-style: italic; color: #555; }
 table { border-collapse: collapse; }
 td, th { padding: 3px 10px; border-bottom: 1px solid #ddd; text-align: left; }
@@ -53,9 +65,10 @@ td, th { padding: 3px 10px; border-bottom: 1px solid #ddd; text-align: left; }
       <div class="meta" id="history"></div>
       <pre id="prompt" hidden></pre>
       <p><b>The planner is not sure.</b> Its prediction set C(t) is highlighted; pick the right action.</p>
+      <p class="keys" id="keys"></p>
       <div id="members"></div>
       <details id="others-box"><summary>other actions (outside the set)</summary><div id="others"></div></details>
-      <button class="halt" id="halt" data-action="none">none of these: stop the robot</button>
+      <button class="halt" id="halt" data-action="none">none of these: stop the robot (this episode only)</button>
     </div>
     <div id="waiting"></div>
     <div id="summary" hidden></div>
@@ -68,7 +81,7 @@ td, th { padding: 3px 10px; border-bottom: 1px solid #ddd; text-align: left; }
 "use strict";
 const TOKEN = new URLSearchParams(location.search).get("token") || "";
 const q = (id) => document.getElementById(id);
-let current = null, lastShown = null, finished = false;
+let current = null, lastShown = null, finished = false, shown = [];
 
 function api(path, opts) {
   const sep = path.includes("?") ? "&" : "?";
@@ -80,13 +93,19 @@ function optionButton(o) {
   b.className = "opt" + (o.in_set ? " in-set" : "");
   b.dataset.action = String(o.action);
   b.dataset.inSet = String(o.in_set);
+  b.setAttribute("aria-keyshortcuts", o.label);
   const label = document.createElement("span");
-  label.textContent = (o.in_set ? "\\u2605 " : "") + o.label + ": " + o.name;
+  const key = document.createElement("span");
+  key.className = "key"; key.textContent = o.label;
+  label.append((o.in_set ? "\\u2605 " : ""), key, o.name);
   const conf = document.createElement("span");
-  conf.textContent = o.confidence.toFixed(2);
+  conf.className = "conf";
+  const track = document.createElement("span");
+  track.className = "track"; track.title = "confidence g = " + o.confidence.toFixed(3) + " of 1";
   const bar = document.createElement("span");
-  bar.className = "bar"; bar.style.width = Math.round(60 * o.confidence) + "px";
-  conf.appendChild(bar);
+  bar.className = "bar"; bar.style.width = (100 * Math.min(1, Math.max(0, o.confidence))).toFixed(1) + "%";
+  track.appendChild(bar);
+  conf.append(track, o.confidence.toFixed(2));
   b.append(label, conf);
   b.addEventListener("click", () => send(o.action));
   return b;
@@ -107,6 +126,10 @@ function showQuestion(qs) {
   q("history").textContent = "actions so far (" + qs.history.length + "): " + (qs.history.join(", ") || "none yet");
   q("members").innerHTML = ""; q("others").innerHTML = "";
   for (const o of qs.options) (o.in_set ? q("members") : q("others")).appendChild(optionButton(o));
+  shown = qs.options;
+  const labels = qs.options.map((o) => o.label).sort();
+  q("keys").textContent = "Keys: press an option's " + (/[0-9]/.test(labels[0]) ? "number" : "letter") +
+    " (" + labels[0] + "-" + labels[labels.length - 1] + ") to choose it, also one outside the set.";
   q("others-box").hidden = !qs.options.some((o) => !o.in_set);
   q("others-box").open = false;  // each question starts with only C(t) in view
   q("halt").disabled = false;
@@ -153,15 +176,21 @@ function render(s) {
     const m = s.summary;
     const el = q("summary");
     el.hidden = false; q("waiting").textContent = "";
+    q("scene").hidden = true; q("frame").removeAttribute("src");  // the last question's scene is stale now
     el.innerHTML = "<h2>Run summary</h2>";
     const lines = [
       "episodes: " + m.n_episodes + ", success " + (100 * m.success_rate).toFixed(1) + "%",
       "help rate: " + (100 * m.help_rate).toFixed(1) + "% of " + m.n_steps + " steps",
       "mean set size: " + m.set_size.toFixed(3),
       "outcomes: " + Object.entries(m.outcomes).map(([k, v]) => k + " " + v).join(", "),
-      "You may close this page.",
     ];
     for (const l of lines) { const p = document.createElement("p"); p.textContent = l; el.appendChild(p); }
+    if (m.answers && m.answers.length) {  // the interventions summary, as the terminal prints it
+      const h = document.createElement("h3"); h.textContent = "Your answers"; el.appendChild(h);
+      const pre = document.createElement("pre"); pre.id = "answers"; pre.textContent = m.answers.join("\\n");
+      el.appendChild(pre);
+    }
+    const bye = document.createElement("p"); bye.textContent = "You may close this page."; el.appendChild(bye);
   }
 }
 
@@ -178,7 +207,16 @@ async function poll() {
 }
 
 q("halt").addEventListener("click", () => send(null));
-window.addEventListener("pagehide", () => navigator.sendBeacon("/api/leave?token=" + encodeURIComponent(TOKEN)));
+// an option's key answers, as in annotation tools: its digit, or its letter in either case
+document.addEventListener("keydown", (ev) => {
+  if (current === null || ev.ctrlKey || ev.metaKey || ev.altKey || ev.repeat || ev.key.length !== 1) return;
+  const o = shown.find((x) => x.label === ev.key.toUpperCase());
+  if (!o) return;
+  ev.preventDefault();
+  const b = document.querySelector('#question button.opt[data-action="' + o.action + '"]');
+  if (b) b.classList.add("pressed");
+  send(o.action);
+});
 poll();
 </script>
 </body>

@@ -119,7 +119,7 @@ class TokenGate:
 
 
 def make_app(helper: WebHelper, token: str) -> TokenGate:
-    """The Starlette app (page, state, frame, answer, leave) behind the token gate."""
+    """The Starlette app (page, state, frame, answer) behind the token gate."""
 
     async def page(request: Request) -> Response:
         return HTMLResponse(PAGE, headers={**HEADERS, "Content-Security-Policy": CSP})
@@ -147,16 +147,11 @@ def make_app(helper: WebHelper, token: str) -> TokenGate:
         ok, reason = helper.answer(qid, action)
         return JSONResponse({"accepted": ok, "reason": reason}, 200 if ok else 409, headers=HEADERS)
 
-    async def leave(request: Request) -> Response:
-        helper.leave()
-        return Response(status_code=204, headers=HEADERS)
-
     routes = [
         Route("/", page),
         Route("/api/state", state),
         Route("/api/frame/{qid:int}", frame),
         Route("/api/answer", answer, methods=["POST"]),
-        Route("/api/leave", leave, methods=["POST"]),
     ]
     return TokenGate(Starlette(routes=routes), token)
 

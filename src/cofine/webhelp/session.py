@@ -9,7 +9,7 @@ fsynced when written, so nothing is lost).
 from __future__ import annotations
 
 import sys
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 from cofine.errors import CofineError
@@ -32,8 +32,9 @@ class HelpSession:
         host: str = "127.0.0.1",
         port: int = 8765,
         allow_remote: bool = False,
-        abandon_after: float = 120.0,
+        abandon_after: float = 600.0,
         ids: Mapping[tuple[str, int], str] | None = None,
+        scenarios: Sequence[tuple[str, int]] | None = None,
     ):
         if web and oracle:
             raise CofineError("--web is for a person answering; drop --oracle (the expert needs no page)")
@@ -43,12 +44,14 @@ class HelpSession:
         self.log_path = Path(log_path) if log_path is not None else None
         self.host, self.port, self.allow_remote = host, port, allow_remote
         self.abandon_after, self.ids = abandon_after, dict(ids or {})
+        self.scenarios = list(scenarios) if scenarios is not None else None  # "episode k of n"
         self.run_id = new_run_id()
         self.log: InterventionLog | None = None
         self.web_helper: WebHelper | None = None
         self.server = None
         self._sock = None
         self.helper: Helper | None = None
+        self.inner: Helper | None = None
 
     @property
     def source(self) -> str:
@@ -67,10 +70,11 @@ class HelpSession:
             raise
         inner: Helper
         if self.web:
-            self.web_helper = WebHelper(self.n_episodes, abandon_after=self.abandon_after)
+            self.web_helper = WebHelper(self.n_episodes, abandon_after=self.abandon_after, scenarios=self.scenarios)
             inner = self.web_helper
         else:
-            inner = OracleHelper() if self.oracle else TerminalHelper()
+            inner = OracleHelper() if self.oracle else TerminalHelper(scenarios=self.scenarios)
+        self.inner = inner
         self.helper = (
             LoggingHelper(inner, self.log, self.run_id, self.source, self.ids)
             if self.log is not None
@@ -88,6 +92,16 @@ class HelpSession:
             self.server = WebServer(self.web_helper, self._sock).start()
             print(f"open this page to help the robot (Ctrl-C stops):\n    {self.server.url}", flush=True)
 
+    @property
+    def stop_requested(self) -> bool:
+        """The person asked to stop the whole run (at the terminal, after "none")."""
+        return bool(getattr(self.inner, "stop_requested", False))
+
+    @property
+    def abandoned_reason(self) -> str | None:
+        """Why the last abandoned question was abandoned ("timeout"), where the helper says."""
+        return getattr(self.inner, "last_abandoned", None)
+
     def on_step(self, t: int) -> None:
         if self.web_helper is not None:
             self.web_helper.on_step(t)
@@ -98,10 +112,11 @@ class HelpSession:
         if self.web_helper is not None:
             self.web_helper.episode_done(ep)
 
-    def finish(self, summary: dict, linger_s: float = 5.0) -> None:
-        """Show the summary on the page and give a polling page up to ``linger_s`` to fetch it."""
+    def finish(self, summary: dict, answers: Sequence[str] = (), linger_s: float = 5.0) -> None:
+        """Show the summary (and ``answers``, the lines of the interventions summary the terminal prints)
+        on the page and give a polling page up to ``linger_s`` to fetch it."""
         if self.web_helper is not None:
-            self.web_helper.finish(summary)
+            self.web_helper.finish({**summary, "answers": list(answers)})
             if self.server is not None and not self.web_helper.wait_until_seen_finished(linger_s):
                 print("(no page fetched the summary; it is printed here)", file=sys.stderr)
 

@@ -1,12 +1,16 @@
 """The web helper's state, shared by the planner thread (which asks) and the server thread (which answers).
 
 :class:`WebHelper` is a :class:`cofine.planner.helpers.Helper`: ``ask`` publishes the question (scene,
-frame, the step's labelled options with C(t)) and blocks until the page answers it. Every question has an id; an answer names the id it
-answers, so a double click or an answer to a question already answered (a stale tab) is refused, never
-applied twice. The page polls :meth:`WebHelper.poll` about once a second; that poll is the heartbeat: if
-the page that was watching goes quiet for ``abandon_after`` seconds while a question is open (or says
-goodbye on ``pagehide`` and does not come back within ``leave_grace`` seconds) the question raises
-:class:`HelpAbandoned`, the episode is recorded as abandoned and the next one waits for a page.
+frame, the step's labelled options with C(t)) and blocks until the page answers it. Every question has an
+id; an answer names the id it answers, so a double click or an answer to a question already answered (a
+stale tab) is refused, never applied twice. The page polls :meth:`WebHelper.poll` about once a second.
+
+A question stays open until it is answered: a page that is closed (a tab, a link preview, a one-shot
+screenshot) leaves it open, and any page opened on the same URL shows it again. It is abandoned only by
+a timeout, when no page has polled for ``abandon_after`` seconds since it was asked (counted once some
+page has been seen; after a timeout the next question waits for a page again), which raises
+:class:`HelpAbandoned` with reason "timeout", or when the run is stopped (Ctrl-C: the interventions log
+records reason "stopped").
 """
 
 from __future__ import annotations
@@ -14,7 +18,7 @@ from __future__ import annotations
 import io
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -40,12 +44,16 @@ class WebHelper:
     def __init__(
         self,
         n_episodes: int,
-        abandon_after: float = 120.0,
-        leave_grace: float = 3.0,
+        abandon_after: float = 600.0,
         clock: Callable[[], float] = time.monotonic,
+        scenarios: Sequence[tuple[str | None, int | None]] | None = None,
     ):
         self.n_episodes = n_episodes
-        self.abandon_after, self.leave_grace, self.clock = abandon_after, leave_grace, clock
+        self.abandon_after, self.clock = abandon_after, clock
+        # the run's (env_id, seed) pairs in order: a question names its episode k of n, also on resume
+        self.scenarios = list(scenarios) if scenarios is not None else None
+        self._k: int | None = None  # the current episode, 1-based, where the scenarios tell it
+        self._abandoned: str | None = None  # why the current episode's question was abandoned
         self._cond = threading.Condition()
         self._status = "starting"  # starting | acting | asking | finished
         self._question: dict[str, Any] | None = None
@@ -53,31 +61,40 @@ class WebHelper:
         self._qid = 0
         self._answer: tuple[int, int | None] | None = None  # (question id, action or None = halt)
         self._shown_at: float | None = None
+        self._asked_at = 0.0
         self._last_seen: float | None = None
-        self._left_at: float | None = None
         self._episodes: list[dict] = []
         self._summary: dict | None = None
         self._step: int | None = None
         self._final_seen = False
         self.last_response_s: float | None = None
+        self.last_abandoned: str | None = None  # why the last abandoned question was abandoned
 
     # ---- planner side -------------------------------------------------------------------------
 
     def ask(self, request: HelpRequest) -> int | None:
-        """Publish ``request`` and wait for the page's answer; raises HelpAbandoned if the page went away."""
+        """Publish ``request`` and wait for the page's answer; HelpAbandoned ("timeout") when no page has
+        polled for ``abandon_after`` s since the question was asked."""
         frame = request.scene.frame() if request.scene is not None else None
+        pair = (request.env_id, request.seed)
         with self._cond:
+            if self.scenarios and pair in self.scenarios:
+                self._k = self.scenarios.index(pair) + 1
             self._qid += 1
             qid = self._qid
             self._question = self._payload(qid, request)
             self._frame = png_bytes(frame) if frame is not None else None
             self._answer, self._shown_at, self._status = None, None, "asking"
+            self._asked_at = self.clock()
             self._cond.notify_all()
             try:
                 while self._answer is None:
-                    if self._gone():
-                        self._last_seen = self._left_at = None  # the next episode waits for a new page
-                        raise HelpAbandoned(f"the page went away at step {request.t + 1}")
+                    if self._timed_out():
+                        self._last_seen = None  # the next question waits for a page to come back
+                        self._abandoned = self.last_abandoned = "timeout"
+                        raise HelpAbandoned(
+                            f"no page watched step {request.t + 1} for {self.abandon_after:g} s", reason="timeout"
+                        )
                     self._cond.wait(WAIT_TICK_S)
                 _, action = self._answer
                 shown = self._shown_at if self._shown_at is not None else self.clock()
@@ -86,11 +103,11 @@ class WebHelper:
             finally:
                 self._status, self._question = "acting", None
 
-    def _gone(self) -> bool:
-        now = self.clock()
-        if self._left_at is not None and now - self._left_at > self.leave_grace:
-            return True
-        return self._last_seen is not None and now - self._last_seen > self.abandon_after
+    def _timed_out(self) -> bool:
+        """No page has polled for ``abandon_after`` s since the question was asked (once one was seen)."""
+        if self._last_seen is None:
+            return False  # no page yet (or none since the last timeout): wait for one
+        return self.clock() - max(self._last_seen, self._asked_at) > self.abandon_after
 
     def _payload(self, qid: int, req: HelpRequest) -> dict[str, Any]:
         scene = req.scene
@@ -119,7 +136,8 @@ class WebHelper:
             "carrying": scene.carrying if scene else None,
             "position": list(scene.position) if scene else None,
             "heading": scene.heading_name if scene else None,
-            "grid": "\n".join(scene.grid) if scene else None,
+            # the grid with its column and row numbers, as at the terminal (the caption names them)
+            "grid": "\n".join(scene.text().splitlines()[: len(scene.grid) + 1]) if scene else None,
             "legend": list(scene.legend) if scene else [],
             "has_frame": req.scene is not None,
         }
@@ -131,18 +149,23 @@ class WebHelper:
 
     def episode_done(self, ep: Episode) -> None:
         with self._cond:
+            outcome = ep.outcome
+            if outcome == "abandoned" and self._abandoned:
+                outcome = f"abandoned ({self._abandoned})"
             self._episodes.append(
                 {
                     "seed": ep.seed,
                     "env_id": ep.env_id,
                     "mission": ep.mission,
-                    "outcome": ep.outcome,
+                    "outcome": outcome,
                     "success": ep.success,
                     "steps": len(ep.steps),
                     "help": sum(len(s.prediction_set) > 1 for s in ep.steps),
                 }
             )
-            self._step = None
+            self._step, self._abandoned = None, None
+            if self.scenarios and (ep.env_id, ep.seed) in self.scenarios:
+                self._k = self.scenarios.index((ep.env_id, ep.seed)) + 2
 
     def finish(self, summary: dict) -> None:
         """The run is over: the page shows ``summary`` (from cofine.planner.summarize)."""
@@ -167,18 +190,18 @@ class WebHelper:
         """The page's view of the run (the heartbeat: every call marks the page as present)."""
         with self._cond:
             now = self.clock()
-            self._last_seen, self._left_at = now, None
+            self._last_seen = now
             if self._status == "asking" and self._shown_at is None:
                 self._shown_at = now
             if self._status == "finished":
                 self._final_seen = True
                 self._cond.notify_all()
-            done = len(self._episodes)
+            done = len(self._episodes) if self._k is None else self._k - 1  # a resumed run counts all
             return {
                 "status": self._status,
                 "episode": min(done + 1, self.n_episodes),
                 "n_episodes": self.n_episodes,
-                "episodes_done": done,
+                "episodes_done": min(done, self.n_episodes),
                 "step": self._step,
                 "question": self._question,
                 "episodes": list(self._episodes),
@@ -207,8 +230,3 @@ class WebHelper:
             self._answer = (qid, action)
             self._cond.notify_all()
             return True, "ok"
-
-    def leave(self) -> None:
-        """The page said goodbye (pagehide): abandoned unless a page polls again within leave_grace."""
-        with self._cond:
-            self._left_at = self.clock()
