@@ -229,8 +229,8 @@ def test_none_offers_to_stop_the_run_and_the_same_command_resumes(tmp_path, monk
     assert main([*argv, "--out", str(out)]) == 0
     text = capsys.readouterr().out
     assert "Episode 1 of 2, step 1: the planner is not sure" in text
-    assert "the robot stops in this episode only; 1 more episode of 2 follow" in text
-    assert "stopped at your request after episode 1 of 2; episodes 2-2 were not run" in text
+    assert "'none' stops the robot in this episode only; episode 2 follows" in text
+    assert "stopped at your request after episode 1 of 2; episode 2 was not run" in text
     assert "Episode 2 of 2" not in text and not out.exists()
     assert "answers: 1 (0 chosen, 1 halted, 0 abandoned)" in text
     # the same command resumes with episode 2, which knows it is episode 2 of 2

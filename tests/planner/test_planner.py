@@ -248,10 +248,12 @@ def test_terminal_question_names_the_episode_and_none_offers_to_stop_the_run():
     out = io.StringIO()
     helper = TerminalHelper(read=reader("none", ""), out=out, scenarios=scenarios)
     assert helper.ask(req) is None and not helper.stop_requested
-    assert "the robot stops in this episode only; 1 more episode of 3 follow" in out.getvalue()
-    assert prompts[-1] == "Stop the whole run as well (episodes 3-3 are not run)? [y/N]: "
-    helper = TerminalHelper(read=reader("n", "y"), out=io.StringIO(), scenarios=scenarios)
-    assert helper.ask(req) is None and helper.stop_requested
+    assert "'none' stops the robot in this episode only; episode 3 follows" in out.getvalue()
+    assert prompts[-1] == "Stop the whole run as well (no episode after this one)? [y/N]: "
+    out = io.StringIO()
+    helper = TerminalHelper(read=reader("n", "y"), out=out, scenarios=scenarios)
+    assert helper.ask(HelpRequest(0, "go", (0, 2), req.probs, env_id="fake/Line-v0", seed=0)) is None
+    assert helper.stop_requested and "episodes 2-3 follow" in out.getvalue()
     # the last episode (or a helper that does not know the run): nothing to offer
     last = HelpRequest(0, "go", (0, 2), req.probs, env_id="fake/Line-v0", seed=2)
     out = io.StringIO()

@@ -1,11 +1,17 @@
 """The web helper end to end in a real headless browser: Debian's Chromium driven by Playwright.
 
-`cofine plan --web` (tiny model, δ ≈ 0.007: every step asks, C(t) = all but "toggle") serves two episodes
-on a free loopback port.
-The first page is closed at the first question: that episode is recorded as abandoned and the server
-goes on. A second page answers every question of episode 2 with the expert's action (one of them by
-double click, and once "toggle", outside the set) until the mission is accomplished; the test checks the frame, the set, the summary, the
-log and that a request without the token is refused, and saves screenshots into its tmp_path.
+`cofine plan --web` (tiny model, δ ≈ 0.007: every step asks, C(t) = all but "toggle") serves three
+episodes on a free loopback port, with --abandon-after 10:
+
+1. the first page is closed at the first question (as a link preview or a one-shot screenshot does);
+   a page opened later on the same URL gets the same question, and answers the episode with number keys;
+2. that page is closed at episode 2's first question and none comes back: after 10 s the episode is
+   abandoned, by timeout, and the server goes on;
+3. a third page answers episode 3 by clicks (one double click, once "toggle", outside the set).
+
+The test checks the frame, the numbered grid, the readable confidence bars, the set, the final page (no
+stale scene, the answers' summary with the outside-the-set share), the log and that a request without
+the token is refused, and saves screenshots into its tmp_path.
 """
 
 from __future__ import annotations
@@ -30,7 +36,7 @@ FLAGS = [
     "--disable-component-update",
     "--disable-sync",
 ]
-SEEDS = (34, 41)  # GoTo scenarios whose expert plans are 2 steps long
+SEEDS = (34, 55, 41)  # GoTo scenarios whose expert plans are 2 steps long
 TOGGLE = 5  # outside the tiny model's sets with the calibration below
 
 pytestmark = [
@@ -78,22 +84,47 @@ def test_web_helper_in_chromium(tmp_path, make_scores):
         "--out",
         str(out),
     ]
-    argv += ["--web", "--port", str(port), "--abandon-after", "3", "--interventions", str(log)]
+    argv += ["--web", "--port", str(port), "--abandon-after", "10", "--interventions", str(log)]
     proc = PlanProcess(argv, cwd=tmp_path)
-    plan = expert_plan(GOTO, SEEDS[1])
+    keyed, plan = expert_plan(GOTO, SEEDS[0]), expert_plan(GOTO, SEEDS[2])
+
+    def question(page, episode: int, t: int) -> None:
+        # Playwright's string predicates need eval, which the page's CSP forbids: use locators
+        expect(page.locator("#where")).to_have_text(re.compile(f"^step {t + 1} "), timeout=120_000)
+        expect(page.locator("#question")).to_be_visible()
+        expect(page.locator("#progress-text")).to_have_text(f"episode {episode} of {len(SEEDS)}")
+        assert f"actions so far ({t})" in page.inner_text("#history")
+
     try:
         url = proc.url()
         assert url.startswith(f"http://127.0.0.1:{port}/?token=")
         with sync_api.sync_playwright() as pw:
             browser = pw.chromium.launch(executable_path=CHROMIUM, args=FLAGS)
             context = browser.new_context(viewport={"width": 1180, "height": 760})
-            # episode 1: the page shows the first question, then the browser tab is closed
+            # episode 1: a page shows the first question and is closed (a preview, a screenshot) ...
             page = context.new_page()
             page.goto(url)
-            page.wait_for_selector("#question:not([hidden])", timeout=120_000)
-            assert page.inner_text("#progress-text") == "episode 1 of 2"
+            question(page, 1, 0)
+            state_url = url.replace("/?token=", "/api/state?token=")
+            first_id = context.request.get(state_url).json()["question"]["id"]
             page.close()
-            proc.wait_for(r"seed 34 GoTo: abandoned", timeout=60)
+            time.sleep(4)  # longer than the 3 s after which a closed page used to abandon the episode
+            # ... and the question is still open for a page opened later on the same URL
+            page = context.new_page()
+            page.goto(url)
+            question(page, 1, 0)
+            assert context.request.get(state_url).json()["question"]["id"] == first_id
+            assert "press an option's number (0-5)" in page.inner_text("#keys")
+            # number keys answer, as in annotation tools; a second press before the next question is a no-op
+            for t, action in enumerate(keyed):
+                question(page, 1, t)
+                page.keyboard.press(str(action))
+                if t == 0:
+                    page.keyboard.press(str(action))
+            # episode 2: its page is closed and none comes back: abandoned after --abandon-after 10 s
+            question(page, 2, 0)
+            page.close()
+            proc.wait_for(r"seed 55 GoTo: abandoned \(timeout: no page watched the question for 10 s\)", timeout=90)
 
             # a request without the token (or with a wrong one) is refused
             base = url.split("/?token=")[0]
@@ -104,7 +135,7 @@ def test_web_helper_in_chromium(tmp_path, make_scores):
             assert "403 forbidden" in refused.inner_text("body")
             refused.close()
 
-            # episode 2, on a new page: the expert's action at every question until the mission is done
+            # episode 3, on a new page: the expert's action at every question until the mission is done
             page = context.new_page()
             page.goto(url)
             shots, missions = [], []
@@ -112,10 +143,7 @@ def test_web_helper_in_chromium(tmp_path, make_scores):
             # faces an empty cell, so it is a no-op and the expert's plan goes on unchanged after it
             clicks = [plan[0], TOGGLE, *plan[1:]]
             for t, action in enumerate(clicks):
-                # Playwright's string predicates need eval, which the page's CSP forbids: use locators
-                expect(page.locator("#where")).to_have_text(re.compile(f"^step {t + 1} "), timeout=120_000)
-                expect(page.locator("#question")).to_be_visible()
-                assert page.inner_text("#progress-text") == "episode 2 of 2"
+                question(page, 3, t)
                 until(lambda: page.eval_on_selector("#frame", "img => img.complete && img.naturalWidth > 0"))
                 size = page.eval_on_selector("#frame", "img => [img.naturalWidth, img.naturalHeight]")
                 assert size == [256, 256]
@@ -123,10 +151,19 @@ def test_web_helper_in_chromium(tmp_path, make_scores):
                 assert sorted(members) == [0, 1, 2, 3, 4] and page.locator("#members .in-set").count() == 5
                 assert not page.locator(f'button[data-action="{TOGGLE}"]').is_visible()  # one click away
                 texts = page.eval_on_selector_all("#members button", "bs => bs.map(b => b.textContent)")
-                assert all(re.search(r"\d: .+\d\.\d\d$", x) for x in texts), texts  # "2: go forward0.17"
-                assert page.locator("#members .bar").count() == 5 and page.inner_text("#grid").count("#") > 20
+                assert all(re.search(r"^\u2605 \d[a-z ]+\d\.\d\d$", x) for x in texts), texts  # "★ 2go forward0.17"
+                # the bars: a 160 px track for g from 0 to 1, filled to g (not a sliver of at most 25 px)
+                bars = page.eval_on_selector_all(
+                    "#members button",
+                    "bs => bs.map(b => [b.querySelector('.track').getBoundingClientRect().width, "
+                    "b.querySelector('.bar').getBoundingClientRect().width, +b.textContent.slice(-4)])",
+                )
+                assert all(track >= 150 and abs(fill - g * track) <= 0.01 * track + 1 for track, fill, g in bars), bars
+                # the text grid with column and row numbers, as the caption names a column and a row
+                grid = page.inner_text("#grid").splitlines()
+                assert grid[0].split() == [str(x) for x in range(8)] and grid[1].split()[:2] == ["0", "#"]
+                assert [row.split()[0] for row in grid[1:]] == [str(y) for y in range(8)]
                 missions.append(page.inner_text("#mission"))
-                assert f"actions so far ({t})" in page.inner_text("#history")
                 shots.append(tmp_path / f"helper-web-step{t + 1}.png")
                 if action == TOGGLE:
                     page.click("#others-box summary")  # "other actions (outside the set)"
@@ -138,40 +175,49 @@ def test_web_helper_in_chromium(tmp_path, make_scores):
                 button.dblclick() if t == 0 else button.click()  # a double click is applied once
             page.wait_for_selector("#summary:not([hidden])", timeout=60_000)
             summary = page.inner_text("#summary")
-            assert "Run summary" in summary and "episodes: 2, success 50.0%" in summary
-            assert "abandoned 1" in summary and "success 1" in summary
+            assert "Run summary" in summary and "episodes: 3, success 66.7%" in summary
+            assert "abandoned 1" in summary and "success 2" in summary
+            # the final page: the last question's scene is gone; the answers' summary the terminal prints
+            assert not page.locator("#scene").is_visible() and not page.locator("#frame").is_visible()
+            answers = page.inner_text("#answers")
+            assert "outside the set: 20.0% of choices (1)" in answers and "agreement with the expert: 80.0%" in answers
+            assert "answers: 6 (5 chosen, 0 halted, 1 abandoned: timeout 1)" in answers
             rows = page.eval_on_selector_all(
                 "#episodes tbody tr", "rs => rs.map(r => r.children[2].textContent)"
             )
-            assert rows == ["abandoned", "success"]
+            assert rows == ["success", "abandoned (timeout)", "success"]
             page.screenshot(path=str(tmp_path / "helper-web-summary.png"), full_page=True)
             browser.close()
         rc, stdout, stderr = proc.finish(timeout=60)
     finally:
         proc.kill()
     assert rc == 0, (stdout, stderr)
-    assert "closed loop over 2 episode(s): success 50.0%" in stdout
-    assert "outside the set: 33.3% of choices (1)" in stdout and "agreement with the expert: 66.7%" in stdout
+    assert "closed loop over 3 episode(s): success 66.7%" in stdout
+    assert "outside the set: 20.0% of choices (1)" in stdout and "agreement with the expert: 80.0%" in stdout
     assert all(s.stat().st_size > 10_000 for s in shots)
     lines = [json.loads(x) for x in log.read_text().splitlines()]
     answers = [x for x in lines if x["kind"] == "cofine-intervention"]
     episodes = [x for x in lines if x["kind"] == "cofine-episode"]
     assert [(x["scenario"], x["outcome"]) for x in episodes] == [
-        ("web-34", "abandoned"),
+        ("web-34", "success"),
+        ("web-55", "abandoned"),
         ("web-41", "success"),
     ]
-    assert [(x["scenario"], x["outcome"], x["step"]) for x in answers] == [("web-34", "abandoned", 0)] + [
-        ("web-41", "chose", t) for t in range(len(clicks))
-    ]  # one line per question: the double click was not applied twice
-    chosen = answers[1:]
+    # one line per question: the closed page did not abandon episode 1, the second key press and the
+    # double click were not applied twice; the abandoned question says why
+    assert [(x["scenario"], x["outcome"], x["step"], x.get("reason")) for x in answers] == [
+        ("web-34", "chose", t, None) for t in range(len(keyed))
+    ] + [("web-55", "abandoned", 0, "timeout")] + [("web-41", "chose", t, None) for t in range(len(clicks))]
+    assert [x["choice"] for x in answers[: len(keyed)]] == keyed
+    chosen = answers[len(keyed) + 1 :]
     assert [x["choice"] for x in chosen] == clicks and [x["expert_action"] for x in chosen] == plan[:1] + plan
     assert (
         [x["in_set"] for x in chosen]
         == [x["agrees_with_expert"] for x in chosen]
         == [True, False] + [True] * (len(plan) - 1)
     )
-    assert all(x["source"] == "web" and x["response_s"] >= 0 and x["seed"] == SEEDS[1] for x in chosen)
+    assert all(x["source"] == "web" and x["response_s"] >= 0 and x["seed"] == SEEDS[2] for x in chosen)
     result = json.loads(out.read_text())
-    assert [e["outcome"] for e in result["episodes"]] == ["abandoned", "success"]
+    assert [e["outcome"] for e in result["episodes"]] == ["success", "abandoned", "success"]
     assert result["interventions"] == str(log)
-    assert set(missions) == {result["episodes"][1]["mission"]}
+    assert set(missions) == {result["episodes"][2]["mission"]}

@@ -324,7 +324,8 @@ def _stopped(k: int, n: int, session, progress: Path | None) -> int:
     (--out is not written: the run is not complete)."""
     from cofine.planner.interventions import format_summary, summarize_log
 
-    print(f"\nstopped at your request after episode {k} of {n}; episodes {k + 1}-{n} were not run")
+    rest = f"episode {n} was" if k + 1 == n else f"episodes {k + 1}-{n} were"
+    print(f"\nstopped at your request after episode {k} of {n}; {rest} not run")
     if progress is not None and progress.exists():
         print(f"the finished episodes are kept in {progress}: the same command resumes with the rest")
     mine = _interventions_of_run(session)

@@ -188,13 +188,10 @@ class TerminalHelper:
         if episode is None or episode[0] >= episode[1]:
             return  # the last (or only) episode: stopping it ends the run anyway
         k, n = episode
-        left = n - k
-        print(
-            f"  the robot stops in this episode only; {left} more episode{'s' * (left != 1)} of {n} follow",
-            file=out,
-        )
+        rest = f"episode {n} follows" if k + 1 == n else f"episodes {k + 1}-{n} follow"
+        print(f"  'none' stops the robot in this episode only; {rest}", file=out)
         try:
-            raw = self._read(f"Stop the whole run as well (episodes {k + 1}-{n} are not run)? [y/N]: ")
+            raw = self._read("Stop the whole run as well (no episode after this one)? [y/N]: ")
         except EOFError:
             raw = ""
         if raw.lower() in ("y", "yes"):
