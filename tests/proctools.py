@@ -3,8 +3,9 @@
 - readiness from the process itself instead of sleeps: :func:`wait_until` a condition on it (its
   children, a file it writes, a line it prints), with a generous deadline that only guards a hang;
 - time bounds on the process itself: :class:`Clock` measures the wall time since a mark minus the time the
-  process spent waiting for a CPU (``/proc/PID/schedstat``), i.e. what it took running or waiting on its
-  own (a lock, a join, a socket), not how long a loaded machine kept it off the CPU.
+  process (its main thread, whose end is the exit) spent runnable but waiting for a CPU
+  (``/proc/PID/schedstat``), i.e. what it took running or waiting on its own (a lock, a join, a
+  socket), not how long a loaded machine kept it off the CPU.
 """
 
 from __future__ import annotations
@@ -54,7 +55,8 @@ def cpu_seconds(pid: int) -> float:
 
 
 def run_delay(pid: int) -> float:
-    """Seconds process ``pid`` has spent runnable but waiting for a CPU (0.0 where the kernel does not say)."""
+    """Seconds the main thread of ``pid`` has spent runnable but waiting for a CPU (0.0 where the kernel
+    does not say: then a :class:`Clock` counts wall time)."""
     try:
         return int(Path(f"/proc/{pid}/schedstat").read_text().split()[1]) / 1e9
     except (OSError, IndexError, ValueError):
