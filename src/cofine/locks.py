@@ -21,10 +21,12 @@ from __future__ import annotations
 import atexit
 import contextlib
 import datetime
+import errno
 import fcntl
 import json
 import os
 import socket
+import stat
 import sys
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -115,10 +117,18 @@ def acquire(lock_path: str | Path, what: str) -> Lock:
     except OSError as e:
         raise CofineError(f"cannot create {lock_path.parent}: {e.strerror}; choose a writable --out") from None
     for _ in range(10):  # retry only if the file was replaced under us (a holder released meanwhile)
-        try:
-            fd = os.open(lock_path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+        try:  # never through a link: whoever can write the folder could aim it at any file of ours
+            fd = os.open(lock_path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC | os.O_NOFOLLOW, 0o644)
         except OSError as e:
+            if e.errno == errno.ELOOP:
+                raise CofineError(
+                    f"lock file {lock_path} is a symbolic link; cofine does not follow links at a lock path "
+                    "(it would overwrite their target): remove it, or choose another --out"
+                ) from None
             raise CofineError(f"cannot write in {lock_path.parent}: {e.strerror}; choose a writable --out") from None
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            os.close(fd)
+            raise CofineError(f"lock file {lock_path} is not a regular file; remove it, or choose another --out")
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
