@@ -4,7 +4,6 @@ agreement with the expert), computed from the log alone (docs/contracts.md, "Int
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
 from cofine.errors import CofineError
 from cofine.io import atomic_write_json, sha256_file
@@ -28,11 +27,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from cofine.io import check_output_file
     from cofine.planner.interventions import format_summary, read_log, summarize_log
 
-    out = Path(args.out) if args.out else None
-    if out is not None and out.exists() and not args.overwrite:
-        raise CofineError(f"{out} already exists; pass --overwrite to replace it or choose another --out")
+    # the log is the only record of a person's answers: an --out that is the log is refused, --overwrite or not
+    out = check_output_file(args.out, "--out", args.overwrite, inputs=[args.log]) if args.out else None
     records = read_log(args.log)
     if not records:
         raise CofineError(
