@@ -21,11 +21,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Scenarios xi ~ D (babyai, 8x8) or D' (minicity, 3x5) with BabyAIBot plans checked "
         "by replay. Defaults are the paper's sizes: babyai 4000 train / 400 cal / 400 val, minicity 80 val.",
     )
-    g.add_argument("--distribution", required=True, help="babyai (D) or minicity (D')")
-    g.add_argument("--split", required=True, help="train, cal or val (splits never share a seed)")
+    g.add_argument("--distribution", required=True,
+                   help="babyai (D), minicity (D') or textworld (games of the textworld extra, as episodes)")
+    g.add_argument("--split", required=True,
+                   help="train, cal or val (splits never share a seed); textworld also ood (larger games)")
     g.add_argument("--n", default=None, help="number of scenarios (default: the paper's size)")
     g.add_argument("--seed", default="0", help="dataset seed (default 0)")
-    g.add_argument("--families", default=None, help="comma list, e.g. GoTo,PickUp (default: all four)")
+    g.add_argument("--families", default=None, help="comma list, e.g. GoTo,PickUp (default: all four); "
+                   "textworld: challenges, e.g. cooking,treasure,simple (default: all three)")
     g.add_argument("--workers", default="2", help="worker processes (default 2)")
     g.add_argument("--horizon-cap", default="64", help="longest accepted plan (default 64)")
     g.add_argument("--out", required=True, metavar="FILE", help="JSON Lines file to write")
@@ -54,6 +57,8 @@ def run_generate(args: argparse.Namespace) -> int:
     from cofine.io import atomic_files, check_output_file, dump_jsonl, sha256_file, versions
     from cofine.locks import lock_output
 
+    if args.distribution == "textworld":
+        return run_generate_textworld(args)
     dist = check_distribution(args.distribution)
     if args.split not in DEFAULT_SIZES[dist]:
         raise CofineError(f"unknown split {args.split!r}; choose one of train, cal, val")
@@ -114,6 +119,39 @@ def run_generate(args: argparse.Namespace) -> int:
         f"seeds tried: {stats['attempts']}, rejected: {sum(rej.values())}"
         + (" (" + ", ".join(f"{k} {v}" for k, v in rej.items()) + ")" if rej else "")
     )
+    return 0
+
+
+def run_generate_textworld(args: argparse.Namespace) -> int:
+    from cofine.io import check_output_file
+    from cofine.locks import lock_output
+    from cofine.textworld.games import check_challenges
+    from cofine.textworld.generate import DEFAULT_SIZES, SPLITS, generate_textworld, write_textworld_episodes
+
+    if args.split not in SPLITS:
+        raise CofineError(f"unknown split {args.split!r}; choose one of {', '.join(SPLITS)}")
+    n = _int(args.n, "--n", "100")
+    n = DEFAULT_SIZES[args.split] if n is None else n
+    if n <= 0:
+        raise CofineError(f"--n must be a positive number of games, got {n}; pass e.g. --n 100")
+    challenges = check_challenges(args.families.split(",") if args.families is not None else None)
+    seed = _int(args.seed, "--seed", "0")
+    workers = _int(args.workers, "--workers", "2")
+    cap = _int(args.horizon_cap, "--horizon-cap", "64")
+    out = check_output_file(args.out, "--out", args.overwrite)
+    lock_output(out)
+    check_output_file(out, "--out", args.overwrite)
+    t0 = time.perf_counter()
+    lines, stats = generate_textworld(args.split, n, seed=seed, challenges=challenges, workers=workers,
+                                      horizon_cap=cap, progress=not args.no_progress)
+    write_textworld_episodes(out, lines, overwrite=args.overwrite)
+    elapsed = time.perf_counter() - t0
+    fams = ", ".join(f"{c} {k}" for c, k in stats["challenges"].items())
+    print(f"wrote {stats['n']} textworld/{args.split} episodes ({stats['steps']} steps) to {out} in "
+          f"{elapsed:.1f}s ({workers} workers, {stats['games_cached']} games from the cache)")
+    print(f"challenges: {fams}; options per step: mean {stats['k_mean']}, max {stats['k_max']} "
+          f"(admissible up to {stats['admissible_max']}); cut to 26: {stats['truncated_steps']} steps "
+          f"({100 * stats['truncated_share']:.1f}%)")
     return 0
 
 

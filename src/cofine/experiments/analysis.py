@@ -21,12 +21,13 @@ from cofine.actions import NUM_ACTIONS
 from cofine.conformal import (
     calibrate_scores,
     evaluate_sets,
-    per_action_top1,
     prediction_sets,
     sweep_alphas,
     true_action_scores,
 )
 from cofine.conformal.bootstrap import RESAMPLED, ModelScores, paired_difference_ci
+from cofine.conformal.calibration import stack_tables
+from cofine.conformal.metrics import top_option
 from cofine.experiments.sweep import Group, Model
 from cofine.io import iter_jsonl
 from cofine.scores_file import as_arrays, read_scores
@@ -59,7 +60,7 @@ def evaluate_model(
 
     Returns {"model", "adapter", "levels": {"0.95": {calibration fields, "val": metrics, "ood": metrics}},
     "curve": {"coverage_target": grid, "val": {metric: [...]}, "full_sets": [k > D, ...]}, "set_size_hist": {"val": [count of |C|=0..6]},
-    "argmax_counts" / "expert_counts": {"val": [steps whose top-ranked / expert action is 0..5]}}.
+    "argmax_counts" / "expert_counts": {"val": [steps whose top-ranked / expert option is at 0..K-1]}}.
     """
     header, cal_p, cal_a, _ = _arrays(score_dir / "cal.jsonl")
     evals: dict[str, tuple] = {"val": _arrays(score_dir / "val.jsonl")}
@@ -82,11 +83,14 @@ def evaluate_model(
     }
     delta = out["levels"][level_key(main_level)]["delta"]
     for split, (_, p, a, _) in evals.items():  # a model of the action prior ranks one action first everywhere
-        per_action = per_action_top1(p, a)
-        out.setdefault("argmax_counts", {})[split] = [r["ranked_first"] for r in per_action]
-        out.setdefault("expert_counts", {})[split] = [r["expert_steps"] for r in per_action]
-        sizes = prediction_sets(np.concatenate(p), delta).sum(axis=1)  # (N,)
-        out.setdefault("set_size_hist", {})[split] = np.bincount(sizes, minlength=NUM_ACTIONS + 1).tolist()
+        table = stack_tables(p)  # (N, max K), NaN after a step's own K
+        width = max(table.shape[1], NUM_ACTIONS)
+        # steps whose top-ranked / expert option sits at position 0..width-1 (for BabyAI: the six actions)
+        out.setdefault("argmax_counts", {})[split] = np.bincount(top_option(table), minlength=width).tolist()
+        out.setdefault("expert_counts", {})[split] = np.bincount(np.concatenate(a).astype(int),
+                                                                 minlength=width).tolist()
+        sizes = prediction_sets(table, delta).sum(axis=1)  # (N,)
+        out.setdefault("set_size_hist", {})[split] = np.bincount(sizes, minlength=width + 1).tolist()
     return out
 
 

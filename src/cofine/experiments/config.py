@@ -15,6 +15,7 @@ from typing import Any
 from cofine.config import get_dotted, load_config, to_dict
 from cofine.errors import CofineError
 
+DATA_DISTRIBUTIONS = ("babyai", "textworld")  # data.distribution: the domain of every split
 PRESET_DIR_ENV = "COFINE_PRESETS"  # override the preset folder (tests, installed copies)
 
 
@@ -23,11 +24,14 @@ class DataSection:
     """Scenario counts per split (§4.1: 4,000 train / 400 cal / 400 val from D, 80 val from D′)."""
 
     seed: int = 0
+    # babyai: D (babyai) and D′ (minicity) scenarios; textworld: TextWorld games as episodes (their ood
+    # split: larger games), a domain the paper did not test (cofine.textworld)
+    distribution: str = "babyai"
     n_train: int = 4000
     n_cal: int = 400
     n_val: int = 400
     n_ood: int = 80
-    families: list[str] | None = None
+    families: list[str] | None = None  # babyai: mission families; textworld: challenges
     horizon_cap: int = 64
     # M_cal scenarios used for δ *inside* fine-tuning (Alg. 2 lines 2, 5): the first n of M_cal (families
     # interleaved); null = all of M_cal (the paper). Tables always calibrate on all of M_cal.
@@ -161,8 +165,13 @@ def _validate(cfg: ExperimentConfig) -> ExperimentConfig:
 
     if cfg.style not in prompt_styles():
         raise CofineError(f"style {cfg.style!r} is not a prompt style; choose one of {', '.join(prompt_styles())}")
+    if d.distribution not in DATA_DISTRIBUTIONS:
+        raise CofineError(f"data.distribution {d.distribution!r} is not one of {', '.join(DATA_DISTRIBUTIONS)}")
     if d.families is not None:
-        from cofine.envs.dataset import check_families
+        if d.distribution == "textworld":
+            from cofine.textworld.games import check_challenges as check_families
+        else:
+            from cofine.envs.dataset import check_families
 
         try:
             check_families(d.families)
@@ -204,6 +213,8 @@ def strip_non_defining(config: dict) -> dict:
     """``config`` (a resolved config as a dict, e.g. one saved by an older version) less the keys that
     may change between invocations on one run folder."""
     d = {k: (dict(v) if isinstance(v, dict) else v) for k, v in config.items() if k not in FREE_SECTIONS}
+    if isinstance(d.get("data"), dict):  # saved before data.distribution existed: those runs were babyai
+        d["data"].setdefault("distribution", "babyai")
     for k in ANALYSIS_ONLY_EVAL_KEYS:
         d.get("eval", {}).pop(k, None)
     return d

@@ -56,20 +56,31 @@ def _extra_table(group_results: dict[Group, GroupResult], level: str, split: str
     return markdown(["Method", "δ", *(c[1] for c in EXTRA_COLUMNS)], body)
 
 
+TEXTWORLD_NOTE = ("TextWorld is a domain the paper did not test: there are no published numbers to compare "
+                  "with. Families are TextWorld challenges; Table 4's OOD split holds larger games of the same "
+                  "challenges.")
+
+
 def render_report(results: dict, figures: dict[str, Path], analysis: Analysis | None = None) -> str:
     """The whole REPORT.md text from ``results`` (results.json, see ``pipeline.run_experiment``) and the
     written figures; ``analysis`` is the typed form of ``results`` where the caller has it."""
     a = analysis or Analysis.from_json(results)
     cfg, t = results["config"], a.tables
     cov, d = cfg["eval"]["coverage"], cfg["data"]
+    textworld = d.get("distribution") == "textworld"
     lines = [*_header(cfg, results["run"]), render_table("table1", t["table1"], cov, d["n_val"])]
-    lines += ["For comparison, the paper's Table 1 (published numbers, not computed here):", "", paper_table1(), "",
-              f"_{PAPER_NOTE}_", ""]
+    if textworld:
+        lines += [f"_{TEXTWORLD_NOTE}_", ""]
+    else:
+        lines += ["For comparison, the paper's Table 1 (published numbers, not computed here):", "", paper_table1(),
+                  "", f"_{PAPER_NOTE}_", ""]
     lines.append(render_table("table2", t["table2"], cov, d["n_val"]))
     lines.append(render_table("table3", t["table3"], cov, d["n_val"]))
     if "table4" in t:
         lines.append(render_table("table4", t["table4"], cov, d["n_ood"]))
-    lines += ["## Against the paper", "", render_comparison(results, a), "## Figures", ""]
+    if not textworld:
+        lines += ["## Against the paper", "", render_comparison(results, a)]
+    lines += ["## Figures", ""]
     for fname, caption in FIGURES:
         if fname in figures:
             note = _full_sets_note(a.groups) if fname == "alpha_curves.png" else ""
@@ -82,6 +93,13 @@ def _header(cfg: dict, info: dict) -> list[str]:
     d = cfg["data"]
     subset = (f"; **families {', '.join(d['families'])} only**: a subset of the paper's D and D′, so its numbers "
               "are not comparable with the paper's" if d.get("families") else "")
+    data = (f"- data: D (babyai) train {d['n_train']} / cal {d['n_cal']} / val {d['n_val']} scenarios, "
+            f"D′ (minicity) val {d['n_ood']}; prompt style `{cfg['style']}`; data seed {d['seed']}{subset}")
+    if d.get("distribution") == "textworld":
+        data = (f"- data: **TextWorld, a domain the paper did not test**: games of the challenges "
+                f"{', '.join(d.get('families') or ['cooking', 'treasure', 'simple'])}; train {d['n_train']} / cal "
+                f"{d['n_cal']} / val {d['n_val']} games, OOD (larger games) {d['n_ood']}; options = the admissible "
+                f"commands (at most 26 per step); data seed {d['seed']}")
     return [
         f"# cofine experiment `{cfg['name']}`",
         "",
@@ -89,8 +107,7 @@ def _header(cfg: dict, info: dict) -> list[str]:
         f"- date: {info['date']}; machine: {info['machine']}",
         f"- model: `{info['model_identity']}` (config `model: {cfg['model']}`)"
         + (f" — {info['model_note']}" if info.get("model_note") else ""),
-        f"- data: D (babyai) train {d['n_train']} / cal {d['n_cal']} / val {d['n_val']} scenarios, "
-        f"D′ (minicity) val {d['n_ood']}; prompt style `{cfg['style']}`; data seed {d['seed']}{subset}",
+        data,
         f"- seeds: {cfg['methods']['seeds']}; λ (Ours) = {cfg['methods']['main_lambda']:g}; sub-runs: "
         f"{info['n_subruns']} ({info['n_reused']} reused); sweep time {info['elapsed_s'] / 60:.1f} min this "
         f"invocation, {wall_clock(info)[0] / 60:.1f} min over the invocations that ran sub-runs",

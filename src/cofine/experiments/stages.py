@@ -1,9 +1,14 @@
 """The real stage functions behind each sub-run: they call the lower layers and never re-implement them.
 
-- data:  ``cofine.envs.generate_dataset`` -> ``data/<split>.jsonl`` (+ stats in the done-marker)
+- data:  ``cofine.envs.generate_dataset`` (babyai) or ``cofine.textworld.generate_textworld`` (an episodes
+         file) -> ``data/<split>.jsonl`` (+ stats in the done-marker)
 - train: ``cofine.training.train`` (Algorithm 2) -> ``runs/<model>/`` (resumes its own checkpoint)
-- score: ``cofine.scoring.load_model`` once per model + ``Scorer.score_dataset`` per split ->
+- score: ``cofine.scoring.load_model`` once per model + ``Scorer.score_episodes`` per split ->
          ``scores/<model>/<split>.jsonl`` (``cofine.scores_file`` format)
+
+After the data stage every split is read as episodes (:func:`split_episodes`: an episodes file as it is,
+a BabyAI dataset through ``cofine.prompts.episodes_from_records`` in the experiment's style), so scoring,
+the frozen-prefix pass and training share one code path for both domains.
 """
 
 from __future__ import annotations
@@ -38,7 +43,19 @@ RESERVED_TRAIN_KEYS = {
     "init_adapter": "warm_start.enabled",
 }
 PLAN_SAMPLE = 32  # scenarios per split whose steps --plan counts (the same first ones the sweep generates)
+PLAN_SAMPLE_TEXTWORLD = 6  # TextWorld games are seconds each to make (then cached): fewer for --plan
 PREFIX_DIR = "prefix-cache"  # frozen-prefix activations shared by every sub-run (lora.top_layers)
+
+
+def split_episodes(path: Path, style: str) -> list:
+    """The episodes of one data split: an episodes file as written, a BabyAI dataset's records as
+    episodes in prompt ``style`` (the same prompts ``Scorer.score_dataset`` reads)."""
+    from cofine.episodes import is_episodes_file, read_episodes
+    from cofine.prompts import episodes_from_records
+
+    if is_episodes_file(path):
+        return read_episodes(path)
+    return episodes_from_records(read_jsonl(path), style)
 
 
 def train_overrides(spec: dict, data_dir: Path, runtime: dict) -> list[str]:
@@ -109,6 +126,13 @@ class RealStages:
         from cofine.envs import generate_dataset
 
         s = subrun.spec
+        if s["distribution"] == "textworld":
+            from cofine.textworld import generate_textworld
+
+            lines, _ = generate_textworld(s["split"], min(s["n"], PLAN_SAMPLE_TEXTWORLD), seed=s["seed"],
+                                          challenges=s["families"], workers=self.runtime["workers"],
+                                          horizon_cap=s["horizon_cap"], progress=False)
+            return sum(len(line["steps"]) for line in lines) / len(lines)
         records, _ = generate_dataset(s["distribution"], s["split"], min(s["n"], PLAN_SAMPLE), seed=s["seed"],
                                       families=s["families"], workers=1, horizon_cap=s["horizon_cap"], progress=False)
         return sum(len(r["actions"]) for r in records) / len(records)
@@ -149,10 +173,23 @@ class RealStages:
         if "prefix_of" in s:
             return self._prefix(s, out)
         if "subset_of" in s:  # the first n scenarios of another split (families are interleaved)
-            src = read_jsonl(out / "data" / f"{s['subset_of']}.jsonl")[: s["n"]]
+            from cofine.episodes import is_episodes_file
+
+            source = out / "data" / f"{s['subset_of']}.jsonl"
+            head = 1 if is_episodes_file(source) else 0  # an episodes file keeps its header line
+            src = read_jsonl(source)[: s["n"] + head]
             path = out / "data" / f"{subrun.name}.jsonl"
             write_jsonl(path, src)
-            return {"path": str(path.relative_to(out)), "n": len(src)}
+            return {"path": str(path.relative_to(out)), "n": len(src) - head}
+        path = out / "data" / f"{subrun.name}.jsonl"
+        if s["distribution"] == "textworld":
+            from cofine.textworld import generate_textworld, write_textworld_episodes
+
+            lines, stats = generate_textworld(s["split"], s["n"], seed=s["seed"], challenges=s["families"],
+                                              workers=self.runtime["workers"], horizon_cap=s["horizon_cap"],
+                                              progress=self.runtime["progress"])
+            write_textworld_episodes(path, lines, overwrite=True)
+            return {"path": str(path.relative_to(out)), "n": len(lines), "stats": stats}
         records, stats = generate_dataset(
             s["distribution"],
             s["split"],
@@ -163,7 +200,6 @@ class RealStages:
             horizon_cap=s["horizon_cap"],
             progress=self.runtime["progress"],
         )
-        path = out / "data" / f"{subrun.name}.jsonl"
         write_jsonl(path, records)
         return {"path": str(path.relative_to(out)), "n": len(records), "stats": stats}
 
@@ -179,8 +215,10 @@ class RealStages:
 
     def score(self, subrun: SubRun, out: Path) -> dict:
         from cofine.conformal import identity_mismatch
+        from cofine.episodes import is_episodes_file
         from cofine.scores_file import read_scores, write_scores
-        from cofine.scoring import Scorer, load_model, score_rows, scores_header
+        from cofine.scoring import Scorer, load_model, scores_header
+        from cofine.scoring.results import episode_rows
 
         s = subrun.spec
         adapter = str(out / s["adapter"]) if s["adapter"] else None
@@ -196,30 +234,29 @@ class RealStages:
         done = {}
         for split in s["splits"]:
             path = out / "scores" / subrun.name / f"{split}.jsonl"
+            data_path = out / "data" / f"{split}.jsonl"
+            style = None if is_episodes_file(data_path) else s["style"]  # episodes hold their prompts
             if path.is_file():  # written atomically by an interrupted earlier attempt: reuse if same model
-                want = {"model": loaded.identity, "adapter": loaded.adapter_identity, "prompt_style": s["style"]}
+                want = {"model": loaded.identity, "adapter": loaded.adapter_identity, "prompt_style": style}
                 if not identity_mismatch(read_scores(path)[0], want):
                     done[split] = str(path.relative_to(out))
                     continue
-            data_path = out / "data" / f"{split}.jsonl"
-            records = read_jsonl(data_path)
-            probs = scorer.score_dataset(records, s["style"])
-            header = scores_header(loaded, s["style"], data_path, str(data_path.relative_to(out)))
-            recs = score_rows(records, probs)
-            write_scores(path, header, recs, overwrite=True)
+            episodes = split_episodes(data_path, s["style"])
+            probs = scorer.score_episodes(episodes)
+            header = scores_header(loaded, style, data_path, str(data_path.relative_to(out)))
+            write_scores(path, header, episode_rows(episodes, probs), overwrite=True)
             done[split] = str(path.relative_to(out))
         return {"model": loaded.identity, "adapter": loaded.adapter_identity, "files": done}
 
     def _prefix(self, s: dict, out: Path) -> dict:
         """Fill out/prefix-cache with h_N of every prompt of a split (the frozen layers, once)."""
-        from cofine.prompts import scenario_prompts
         from cofine.scoring import encode_prompts, load_model
         from cofine.scoring.prefix import prefix_rows, split_of
 
         loaded = load_model(s["model"], device=self.runtime["device"], dtype=s["dtype"])
         split = split_of(loaded.model, s["top_layers"])
-        records = read_jsonl(out / "data" / f"{s['prefix_of']}.jsonl")
-        prompts = [p for r in records for p in scenario_prompts(r, s["style"])]
+        episodes = split_episodes(out / "data" / f"{s['prefix_of']}.jsonl", s["style"])
+        prompts = [step.prompt for e in episodes for step in e.steps]
         seqs = encode_prompts(loaded.tokenizer, prompts, loaded.answer_prefix)
         prefix_rows(loaded, seqs, split, out / PREFIX_DIR, self.runtime["batch_size"])
         return {"prompts": len(seqs), "split": split, "cache": PREFIX_DIR}

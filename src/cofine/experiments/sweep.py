@@ -150,6 +150,9 @@ def scored_splits(cfg: ExperimentConfig) -> list[str]:
 def _data_spec(cfg: ExperimentConfig, split: str) -> dict[str, Any]:
     d = cfg.data
     n = {"train": d.n_train, "cal": d.n_cal, "val": d.n_val, "ood": d.n_ood}[split]
+    if d.distribution == "textworld":  # its own ood split: the same challenges with larger games
+        return {"distribution": "textworld", "split": split, "n": n, "seed": d.seed, "families": d.families,
+                "horizon_cap": d.horizon_cap}
     return {"distribution": "minicity" if split == "ood" else "babyai", "split": "val" if split == "ood" else split,
             "n": n, "seed": d.seed, "families": d.families, "horizon_cap": d.horizon_cap}
 

@@ -145,13 +145,13 @@ def _coverage_findings(t1: dict[Group, Row], main: Group, target: float, n_val: 
 
 def prior_diagnosis(a: Analysis, main: Group) -> str:
     """A sentence when fine-tuned models rank one action first at ≥ 90 % of the validation steps."""
-    parts, total, expert_share, action = [], 0, 0.0, 0
+    parts, total, expert_share, action, total_positions = [], 0, 0.0, 0, 0
     for g, lab in ((UA, "UA"), (main, "CoFine")):
         names = a.groups[g].models if g in a.groups else []
         counts = [a.models[n]["argmax_counts"]["val"] for n in names if "argmax_counts" in a.models.get(n, {})]
         if not counts:
             continue
-        total = sum(counts[0])
+        total, total_positions = sum(counts[0]), len(counts[0])
         action = max(range(len(counts[0])), key=lambda i: sum(c[i] for c in counts))
         expert = a.models[names[0]]["expert_counts"]["val"]
         expert_share = expert[action] / max(1, sum(expert))
@@ -161,7 +161,7 @@ def prior_diagnosis(a: Analysis, main: Group) -> str:
     per = "; ".join(f"{lab}'s at {' / '.join(str(x) for x in tops)}" for lab, tops in parts)
     return (
         f"In the scores, the fine-tuned models mostly rank one action first ({per} of the {total} validation "
-        f"steps; mostly “{ACTIONS[action]}”, the expert's action at {_rate(expert_share)} of them): they learned "
+        f"steps; mostly “{ACTIONS[action] if total_positions == len(ACTIONS) else f'position {action}'}”, the expert's action at {_rate(expert_share)} of them): they learned "
         "mainly the action prior rather than the scenes, so differences between methods are differences between "
         "models of the prior."
     )
