@@ -41,11 +41,16 @@ def _load_partial(path: Path, run_key: dict) -> list[dict]:
     """Episodes already finished by an earlier run with the same ``run_key``; drops a torn last line."""
     lines = path.read_text(encoding="utf-8").splitlines()
     good: list[dict] = []
-    for line in lines:
+    for lineno, line in enumerate(lines, 1):
         try:
             good.append(json.loads(line))
         except json.JSONDecodeError:
-            break  # a line torn by a kill: everything after it is discarded
+            if lineno == len(lines):
+                break  # the last line, torn by a kill mid-write: dropped, the episode runs again
+            raise CofineError(  # only the last line can be torn: a bad line before it is damage, not a kill
+                f"{path}:{lineno} is not valid JSON and is not the last line, so no kill tore it; the "
+                f"{len(lines) - lineno} line(s) after it are kept: repair or delete that line, or pass --overwrite"
+            ) from None
     if not good or good[0].get("kind") != PARTIAL_KIND:
         raise CofineError(f"{path} is not a cofine plan progress file; delete it or pass --overwrite")
     if good[0].get("run") != run_key:
