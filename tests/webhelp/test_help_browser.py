@@ -221,3 +221,40 @@ def test_web_helper_in_chromium(tmp_path, make_scores):
     assert [e["outcome"] for e in result["episodes"]] == ["success", "abandoned", "success"]
     assert result["interventions"] == str(log)
     assert set(missions) == {result["episodes"][2]["mission"]}
+
+
+def test_letter_keys_answer_a_step_labelled_a_to_z(tmp_path):
+    """A task of 12 options (labels A-L) without a scene, on the page in Chromium: a lower-case letter
+    key chooses its option; the page shows the prompt instead of a scene."""
+    import threading
+
+    import numpy as np
+
+    from cofine.planner import HelpRequest
+    from cofine.webhelp import WebHelper, WebServer, bind_socket
+
+    sync_api = pytest.importorskip("playwright.sync_api", reason="needs the playwright package (the dev extra)")
+    options = tuple(f"shelf {i}" for i in range(12))
+    probs = np.full(12, 0.02)
+    probs[[0, 4, 11]] = [0.3, 0.25, 0.25]
+    req = HelpRequest(0, "", (0, 4, 11), probs, options=options, prompt="Which shelf holds the cups?\nA. shelf 0")
+    helper, result = WebHelper(1), {}
+    with WebServer(helper, bind_socket("127.0.0.1", 0)) as server:
+        th = threading.Thread(target=lambda: result.update(answer=helper.ask(req)), daemon=True)
+        th.start()
+        with sync_api.sync_playwright() as pw:
+            browser = pw.chromium.launch(executable_path=CHROMIUM, args=FLAGS)
+            page = browser.new_page(viewport={"width": 1180, "height": 760})
+            page.goto(server.url)
+            sync_api.expect(page.locator("#question")).to_be_visible(timeout=30_000)
+            assert "press an option's letter (A-L)" in page.inner_text("#keys")
+            assert page.inner_text("#prompt").startswith("Which shelf holds the cups?")
+            assert not page.locator("#scene").is_visible() and page.inner_text("#where") == "step 1"
+            keys = page.eval_on_selector_all("#members .key", "ks => ks.map(k => k.textContent)")
+            assert keys == ["A", "E", "L"]
+            page.screenshot(path=str(tmp_path / "letters.png"), full_page=True)
+            page.keyboard.press("x")  # no option X: nothing happens
+            page.keyboard.press("l")  # either case: option L, the twelfth
+            th.join(30)
+            browser.close()
+    assert result == {"answer": 11}

@@ -43,6 +43,7 @@ button.halt { margin-top: 12px; padding: 8px 12px; background: #ffebee; border: 
 .bar { display: block; height: 100%; background: #1565c0; }
 button.opt:not(.in-set) .bar { background: #78909c; }
 .keys { color: #555; font-size: 14px; }
+#answers { font-size: 15px; line-height: 1.4; }
 #status { font-style: italic; color: #555; }
 table { border-collapse: collapse; }
 td, th { padding: 3px 10px; border-bottom: 1px solid #ddd; text-align: left; }
@@ -113,12 +114,16 @@ function optionButton(o) {
 
 function showQuestion(qs) {
   current = qs.id;
-  q("frame").src = qs.has_frame ? "/api/frame/" + qs.id + "?token=" + encodeURIComponent(TOKEN) : "";
-  q("frame-caption").textContent = "the scene at step " + qs.step + " (seed " + qs.seed + ")";
+  q("scene").hidden = !qs.has_frame && !qs.grid;  // a task without a scene: its prompt is shown instead
+  if (qs.has_frame) q("frame").src = "/api/frame/" + qs.id + "?token=" + encodeURIComponent(TOKEN);
+  else q("frame").removeAttribute("src");
+  q("frame").hidden = !qs.has_frame;
+  const seed = qs.seed === null ? "" : " seed " + qs.seed;
+  q("frame-caption").textContent = "the scene at step " + qs.step + (seed ? " (" + seed.trim() + ")" : "");
   q("grid").textContent = qs.grid || "";
   q("legend").innerHTML = "";
   for (const line of qs.legend) { const d = document.createElement("div"); d.textContent = line; q("legend").appendChild(d); }
-  q("where").textContent = "step " + qs.step + "  -  " + qs.env_id + " seed " + qs.seed;
+  q("where").textContent = "step " + qs.step + (qs.env_id || seed ? "  -  " + (qs.env_id || "") + seed : "");
   q("mission").textContent = qs.mission;
   q("robot").textContent = qs.position ? ("robot at column " + qs.position[0] + ", row " + qs.position[1] +
     ", facing " + qs.heading + "; carrying " + (qs.carrying || "nothing")) : "";
@@ -129,7 +134,7 @@ function showQuestion(qs) {
   shown = qs.options;
   const labels = qs.options.map((o) => o.label).sort();
   q("keys").textContent = "Keys: press an option's " + (/[0-9]/.test(labels[0]) ? "number" : "letter") +
-    " (" + labels[0] + "-" + labels[labels.length - 1] + ") to choose it, also one outside the set.";
+    " (" + labels[0] + "-" + labels[labels.length - 1] + ") to choose it, outside the set too.";
   q("others-box").hidden = !qs.options.some((o) => !o.in_set);
   q("others-box").open = false;  // each question starts with only C(t) in view
   q("halt").disabled = false;
