@@ -67,10 +67,20 @@ class SplitLetterTokenizer(SplitDigitTokenizer):
         return {"input_ids": ids + [1000, 1001] if text.endswith("Q") else ids}
 
 
-def test_a_letter_that_is_not_one_token_is_named_and_digits_alone_still_load(tokenizer):
+def test_a_letter_that_is_not_one_token_is_named_and_digits_alone_still_load(tokenizer, tiny):
+    import dataclasses as dc
+
+    from cofine.scoring.models import probe_option_tokens
+
     with pytest.raises(CofineError, match="label 'Q' as one token.*max_options=10"):
         check_option_tokens(SplitLetterTokenizer(tokenizer), " ")
     assert set(check_option_tokens(SplitLetterTokenizer(tokenizer), " ", max_options=10)) == {"digits"}
+    answers, errors = probe_option_tokens(SplitLetterTokenizer(tokenizer), " ")  # load_model's default
+    assert set(answers) == {"digits"} and "label 'Q'" in errors["letters"]
+    digits_only = dc.replace(tiny, answers=answers, label_errors=errors)  # BabyAI's six still score
+    assert digits_only.ids_for(6).tolist() == tiny.ids_for(6).tolist()
+    with pytest.raises(CofineError, match="a step has 17 options: tokenizer split-letter-test-tokenizer .*label 'Q'"):
+        digits_only.ids_for(17)
 
 
 def test_option_token_check_fails_through_load_model(monkeypatch, tokenizer):

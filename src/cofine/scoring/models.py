@@ -50,6 +50,7 @@ class LoadedModel:
     answer_prefix: str = " "
     max_length: int = 32768  # the model's context length (max_position_embeddings)
     meta: dict = field(default_factory=dict)
+    label_errors: dict[str, str] = field(default_factory=dict)  # alphabet -> why this tokenizer cannot use it
 
     @property
     def dtype_name(self) -> str:
@@ -57,6 +58,8 @@ class LoadedModel:
 
     def _answer(self, k: int) -> AnswerTokens:
         alphabet = alphabet_of(k)
+        if alphabet in self.label_errors:
+            raise CofineError(f"a step has {k} options: {self.label_errors[alphabet]}")
         if alphabet not in self.answers:
             raise CofineError(
                 f"a step has {k} options, labelled by {alphabet}, but this model was loaded with "
@@ -141,6 +144,35 @@ def _label_ids(tokenizer, probe: str, answer_prefix: str, labels: tuple[str, ...
     return bad[1]
 
 
+def probe_option_tokens(
+    tokenizer, answer_prefix: str = " ", probe: str = PROBE_PROMPT, max_options: int | None = None
+) -> tuple[dict[str, AnswerTokens], dict[str, str]]:
+    """(answer tokens per alphabet, why an alphabet is unavailable) for steps up to ``max_options`` options.
+
+    ``max_options`` None: the digits are required, the letters (steps of more than ten options) are
+    taken where the tokenizer has them, else their reason is returned. A required alphabet whose label
+    is not one token raises a CofineError naming that label.
+    """
+    name = getattr(tokenizer, "name_or_path", None) or type(tokenizer).__name__
+    need = ALPHABETS if max_options is None else dict.fromkeys(
+        alphabet_of(k) for k in range(2, check_num_options(max_options, "max_options") + 1)
+    )
+    out: dict[str, AnswerTokens] = {}
+    errors: dict[str, str] = {}
+    for alphabet in need:
+        got = _label_ids(tokenizer, probe, answer_prefix, ALPHABETS[alphabet])
+        if not isinstance(got, str):
+            out[alphabet] = got
+            continue
+        why = f"tokenizer {name} does not encode option label {got!r} as one token after the answer prefix {answer_prefix!r}"
+        if alphabet == "digits":
+            raise CofineError(f"{why}; use a model whose tokenizer has single-token digits (e.g. Gemma, Llama 3, Qwen)")
+        if max_options is not None:
+            raise CofineError(f"{why}; steps of more than 10 options need a model that does (or max_options=10)")
+        errors[alphabet] = f"{why}; steps of more than 10 options need a model that does"
+    return out, errors
+
+
 def check_option_tokens(
     tokenizer, answer_prefix: str = " ", probe: str = PROBE_PROMPT, max_options: int = 26
 ) -> dict[str, AnswerTokens]:
@@ -150,22 +182,7 @@ def check_option_tokens(
     sound when every label of a step is exactly one token there; a label that is not raises a CofineError
     naming it.
     """
-    name = getattr(tokenizer, "name_or_path", None) or type(tokenizer).__name__
-    check_num_options(max_options, "max_options")
-    out: dict[str, AnswerTokens] = {}
-    for alphabet in dict.fromkeys(alphabet_of(k) for k in range(2, max_options + 1)):
-        labels = ALPHABETS[alphabet]
-        got = _label_ids(tokenizer, probe, answer_prefix, labels)
-        if isinstance(got, str):
-            raise CofineError(
-                f"tokenizer {name} does not encode option label {got!r} as one token after the answer prefix "
-                f"{answer_prefix!r}; load the model with max_options=10 (digits only)"
-                if alphabet == "letters" else
-                f"tokenizer {name} does not encode option label {got!r} as one token after the answer prefix "
-                f"{answer_prefix!r}; use a model whose tokenizer has single-token digits (e.g. Gemma, Llama 3, Qwen)"
-            )
-        out[alphabet] = got
-    return out
+    return probe_option_tokens(tokenizer, answer_prefix, probe, max_options)[0]
 
 
 # ---------------------------------------------------------------- adapters
@@ -295,11 +312,11 @@ def check_model(model: str | None = None) -> str:
 
 
 def _checked_source(
-    model: str | None, answer_prefix: str = " ", max_options: int = 26
-) -> tuple[_Source, dict[str, AnswerTokens]]:
-    """``model``'s source (config and tokenizer read, weights not) and its answer tokens."""
+    model: str | None, answer_prefix: str = " ", max_options: int | None = None
+) -> tuple[_Source, tuple[dict[str, AnswerTokens], dict[str, str]]]:
+    """``model``'s source (config and tokenizer read, weights not), its answer tokens and label errors."""
     src = _source(EMBEDDED if model in (None, "", EMBEDDED) else model)
-    return src, check_option_tokens(src.tokenizer, answer_prefix, max_options=max_options)
+    return src, probe_option_tokens(src.tokenizer, answer_prefix, max_options=max_options)
 
 
 def _fingerprint_module(net: torch.nn.Module) -> str:
@@ -317,7 +334,7 @@ def wrap_model(
     tokenizer,
     *,
     answer_prefix: str = " ",
-    max_options: int = 26,
+    max_options: int | None = None,
     identity: str | None = None,
 ) -> LoadedModel:
     """A model object one has in hand (a ``PreTrainedModel`` or a ``PeftModel``) ready for scoring, as it is.
@@ -331,13 +348,14 @@ def wrap_model(
         )
     if tokenizer is None:
         raise CofineError("a model object needs its tokenizer: pass tokenizer=AutoTokenizer.from_pretrained(...)")
-    answers = check_option_tokens(tokenizer, answer_prefix, max_options=max_options)
+    answers, label_errors = probe_option_tokens(tokenizer, answer_prefix, max_options=max_options)
     param = next(model.parameters())
     name = getattr(getattr(model, "config", None), "_name_or_path", None) or type(model).__name__
     ident = identity or f"object:{name}@{_fingerprint_module(model)}"
     max_len = int(getattr(getattr(model, "config", None), "max_position_embeddings", 0) or 32768)
     answers = {k: a.to(param.device) for k, a in answers.items()}
-    return LoadedModel(model, tokenizer, ident, None, param.device, param.dtype, answers, answer_prefix, max_len, {})
+    return LoadedModel(model, tokenizer, ident, None, param.device, param.dtype, answers, answer_prefix, max_len, {},
+                       label_errors)
 
 
 def load_model(
@@ -349,7 +367,7 @@ def load_model(
     merge_adapter: bool = True,
     answer_prefix: str = " ",
     tokenizer=None,
-    max_options: int = 26,
+    max_options: int | None = None,
 ) -> LoadedModel:
     """Load g for option scoring: ``None``/"embedded", "tiny[:SEED]", a local folder, a HF id, or a model object.
 
@@ -357,8 +375,9 @@ def load_model(
     the resolved dtype (bf16 on bf16-capable CPUs/GPUs). Pass ``dtype="fp32"`` for fp32 master weights
     (training); ``merge_adapter=False`` keeps a trainable ``PeftModel`` (adapter weights stay fp32).
     A model object (``PreTrainedModel`` or ``PeftModel``) is used as it is, with ``tokenizer``
-    (:func:`wrap_model`). Steps may offer up to ``max_options`` options; their labels
-    (``cofine.labels``) must each be one token. Bad input (missing path, fp16 Gemma, a label that is not
+    (:func:`wrap_model`). The labels of steps up to ``max_options`` options (``cofine.labels``) must each
+    be one token; by default the digits must, and the letters (more than ten options) are checked here
+    and refused, naming the label, when a step needs them. Bad input (missing path, fp16 Gemma, a label that is not
     one token, foreign adapter) fails before weights load.
     """
     if isinstance(model, torch.nn.Module):
@@ -366,7 +385,7 @@ def load_model(
             raise CofineError("adapter= applies to a model loaded by name; apply it to the object yourself (peft)")
         return wrap_model(model, tokenizer, answer_prefix=answer_prefix, max_options=max_options)
     dev = resolve_device(device)
-    src, answers = _checked_source(model, answer_prefix, max_options)
+    src, (answers, label_errors) = _checked_source(model, answer_prefix, max_options)
     torch_dtype = resolve_dtype(dtype, dev, src.model_type)
     adapter_path = _check_adapter(adapter, src.identity) if adapter else None
     net = src.build()
@@ -392,6 +411,7 @@ def load_model(
         answer_prefix,
         max_len,
         meta,
+        label_errors,
     )
 
 
