@@ -78,9 +78,13 @@ INFOS = dict(admissible_commands=True, policy_commands=True, objective=True, des
 
 def start(path: str | Path):
     """A TextWorld environment on a compiled game file with the infos cofine reads."""
+    import warnings
+
     textworld = require_textworld()
     try:
-        return textworld.start(str(path), request_infos=textworld.EnvInfos(**INFOS))
+        with warnings.catch_warnings():  # jericho: "not fully supported" (its own score tracking; unused here)
+            warnings.filterwarnings("ignore", message=".*is not fully supported")
+            return textworld.start(str(path), request_infos=textworld.EnvInfos(**INFOS))
     except Exception as e:  # TextWorld raises IOError, ValueError, jericho errors ... for a bad file
         raise CofineError(f"TextWorld cannot load game {path}: {type(e).__name__}: {e}; "
                           "pass a game compiled by tw-make") from None

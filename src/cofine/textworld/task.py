@@ -22,9 +22,10 @@ class TextWorldTask:
         ep = run_task(task, scorer, calibration, OracleHelper())
     """
 
-    def __init__(self, spec: GameSpec, path: str | Path | None = None, max_steps: int = 64) -> None:
+    def __init__(self, spec: GameSpec, path: str | Path | None = None, max_steps: int = 64,
+                 cache: str | Path | None = None) -> None:
         self.spec = spec
-        self.path = Path(path) if path is not None else game_file(spec)[0]
+        self.path = Path(path) if path is not None else game_file(spec, Path(cache) if cache else None)[0]
         self.max_steps = max_steps
         self.env_id = f"textworld/{spec.challenge}"
         self.seed = spec.seed
