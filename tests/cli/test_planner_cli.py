@@ -91,6 +91,8 @@ def test_cofine_plan_asks_the_person_at_the_terminal(tmp_path, monkeypatch, caps
     assert "Stop the whole run" not in text  # the only episode: "none" ends the run anyway
     # the scene before each question: grid, robot, legend, actions so far, the set with confidences
     assert text.count("0 1 2 3 4 5 6 7") == 2 and "= the robot at column 1, row 4, facing south" in text
+    rows = [ln.split()[0] for ln in text.splitlines() if ln.startswith("  ") and ln[2:4].strip().isdigit()]
+    assert rows == [str(y) for y in range(8)] * 2  # each grid row headed by its number, as the caption counts
     assert "= red ball (" in text and "actions so far (1): turn right" in text
     assert text.count("* 0: turn left") == 2
     ep = json.loads(out.read_text())["episodes"][0]
