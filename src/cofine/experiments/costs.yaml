@@ -82,3 +82,17 @@ rows:
       measured: >-
         not from a recorded measurement; with it `smoke --plan` says ~1 min, and smoke took 107 s in the
         fresh-clone test suite on the fp32 VM (2026-12-16)
+# TextWorld (data.distribution: textworld) on top of a row: its prompts are longer than the focus prompts the
+# rows were measured on, so prompt and example costs are scaled; a game not in the game cache costs
+# `game` seconds of CPU to make (a cached one `cached_game`).
+textworld:
+  prompt_scale: 2.0
+  game: 12.0
+  cached_game: 0.4
+  provenance:
+    cpu: 2-core VM without AVX-512 or native bf16, shared with other jobs
+    date: "2026-12-18"
+    measured: >-
+      365 Gemma tokens per step on average (cooking 377, simple 430, treasure 181; 28 steps of 6
+      validation games) against ~185 for a focus prompt; tw-make + compile 6.5 s (treasure hunter) to
+      13-27 s (cooking, simple) per game on one core, replaying a cached game ~0.3 s

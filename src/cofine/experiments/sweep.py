@@ -223,11 +223,30 @@ def load_costs(path: Path = COSTS_FILE) -> tuple[dict[str, dict[str, float]], di
 A_PRIORI_COSTS, A_PRIORI_PROVENANCE = load_costs()
 
 
+def textworld_costs(path: Path = COSTS_FILE) -> dict[str, float]:
+    """The TextWorld factors of ``costs.yaml``: ``prompt_scale`` (its prompts against the rows' focus
+    prompts), ``game`` and ``cached_game`` (seconds to make a game, to read one from the game cache)."""
+    from cofine.config import read_yaml_mapping
+
+    tw = read_yaml_mapping(path, "src/cofine/experiments/costs.yaml").get("textworld") or {}
+    return {k: float(tw.get(k, d)) for k, d in (("prompt_scale", 2.0), ("game", 12.0), ("cached_game", 0.4))}
+
+
 def a_priori_seconds(subrun: SubRun, cfg: ExperimentConfig, costs: dict[str, float], steps: dict[str, float],
                      train_examples: Callable[[dict], tuple[int, int]]) -> float:
     """A rough cost of one sub-run from :data:`A_PRIORI_COSTS` and ``steps`` (prompts per scenario of each
     data split, measured by ``Stages.mean_steps``); ``--plan`` only, the sweep's ETA is measured."""
     top = train_value(cfg, "lora.top_layers") is not None
+    if cfg.data.distribution == "textworld":  # longer prompts; games take seconds to make unless cached
+        tw = textworld_costs()
+        costs = {k: v * (tw["prompt_scale"] if k.startswith(("prompt", "example")) else 1.0)
+                 for k, v in costs.items()}
+        if subrun.kind == "data" and "distribution" in subrun.spec:
+            from cofine.textworld.generate import cached_games
+
+            s = subrun.spec
+            cached = cached_games(s["split"], s["n"], s["seed"], s["families"])
+            return cached * tw["cached_game"] + (s["n"] - cached) * tw["game"]
     prompt = costs["prompt_top" if top else "prompt"]
     if subrun.kind == "data":
         if "prefix_of" in subrun.spec:

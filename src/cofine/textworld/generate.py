@@ -76,6 +76,15 @@ def generate_textworld(split: str, n: int, seed: int = 0, challenges: Sequence[s
     return lines, summarize([r[2] for r in results], lines)
 
 
+def cached_games(split: str, n: int, seed: int = 0, challenges: Sequence[str] | None = None) -> int:
+    """How many of the split's ``n`` games the game cache holds already (what ``--plan`` need not count)."""
+    from cofine.textworld.games import cache_dir
+
+    names, base, root = check_challenges(challenges), seed_base(split, seed), cache_dir()
+    return sum((root / game_spec(names[i % len(names)], split, base + i).key() / "game.z8").is_file()
+               for i in range(n))
+
+
 def _pool(jobs: list, workers: int, results: list, bar) -> None:
     """The jobs on ``workers`` processes; a Ctrl-C reaches the parent only (as the BabyAI generator)."""
     from cofine.envs.dataset import _context, _ignore_sigint, _sigint_held
