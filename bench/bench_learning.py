@@ -23,7 +23,7 @@ import sys
 import time
 from pathlib import Path
 
-# name -> (prompt style, overrides); "all-layers" is the recipe the CPU presets used before issue 10,
+# name -> (prompt style, overrides); "all-layers" is the recipe the CPU presets used before the CPU recipe,
 # "cpu-recipe" the one `quick` and `cpu` use now (docs/training.md "CPU recipe"), "top2" the same on 2 layers
 _RECIPE = ["lora.targets=[q_proj,k_proj,v_proj,o_proj,gate_proj,up_proj,down_proj]", "optim.lr=3e-4",
            "optim.batch_size=8", "optim.schedule=cosine", "optim.warmup_steps=20"]

@@ -1,4 +1,4 @@
-"""Scoring benchmark (issue 3 §6): cofine's Scorer vs a naive transformers loop, same prompts, one run.
+"""Scoring benchmark: cofine's Scorer vs a naive transformers loop, same prompts, one run.
 
 Naive baseline: one prompt at a time, fp32 weights, ``model(...).logits`` (full-vocabulary logits at
 every position), softmax over the six option tokens at the last position. cofine: length-sorted

@@ -6,7 +6,7 @@ prefix: LoRA (r 16, α 128) on the attention projections of the top ``--top-laye
         layers only, forward and backward (``lora.top_layers`` in training).
 cofine: the same LoRA in every layer, base weights in the scoring layer's dtype (bf16 on
         bf16-capable CPUs) under bf16 autocast, logits of the six option tokens at the answer
-        position only (``option_logits``), CoFine loss (eq. 3), Adam — the step before issue 10.
+        position only (``option_logits``), CoFine loss (eq. 3), Adam — the all-layer step the CPU recipe replaced.
 naive:  the same LoRA and Adam on an fp32 model, ``model(...).logits`` over the full vocabulary at
         every position, cross-entropy of the answer token at the last position.
 

@@ -1,4 +1,4 @@
-"""The recipe probe behind docs/training.md's "CPU recipe" rows (issue 10, 2026-12-15): held-out top-1 of
+"""The recipe probe behind docs/training.md's "CPU recipe" rows: held-out top-1 of
 LoRA on the top decoder layers over cached frozen-layer activations, as a bare loop.
 
 It was written before ``cofine.scoring.prefix`` and ``lora.top_layers`` existed and is kept unchanged

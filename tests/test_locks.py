@@ -1,4 +1,4 @@
-"""Run-folder locks (issue 11): a second writer is refused naming the holder; a dead holder's lock is
+"""Run-folder locks: a second writer is refused naming the holder; a dead holder's lock is
 taken over; train, score, experiment and plan all lock through cofine.locks."""
 
 from __future__ import annotations

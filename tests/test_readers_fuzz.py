@@ -1,4 +1,4 @@
-"""Fuzz every file reader (issue 11): random bytes, gzip/latin-1, truncation at every line, type-swapped
+"""Fuzz every file reader: random bytes, gzip/latin-1, truncation at every line, type-swapped
 fields and duplicated records must each be a CofineError (CLI: exit 2, one line), never a traceback or
 a silent acceptance, and no reader leaves a file behind."""
 
@@ -16,6 +16,7 @@ from cofine.cli.main import main
 from cofine.config import read_yaml_mapping
 from cofine.conformal import read_calibration
 from cofine.envs.dataset_file import read_dataset
+from cofine.episodes import read_episodes
 from cofine.errors import CofineError
 from cofine.scores_file import read_scores
 from cofine.scoring.adapter_file import read_adapter_meta
@@ -267,3 +268,140 @@ def test_overflowing_probabilities_are_an_error_not_a_warning(tmp_path):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         expect_error(read_scores, p, "sum to 1")
+
+
+# ------------------------------------------------- the one JSON parser's limits, through every reader
+
+
+def _hostile(line: str) -> dict[str, str]:
+    """Variants of the JSON object ``line`` that no cofine writer makes: each must be refused."""
+    obj = json.loads(line)
+    first = next(iter(obj))
+    rest = line.strip()[1:]  # after the opening brace
+    dup = "{" + json.dumps(first) + ": " + json.dumps(obj[first]) + ", " + rest
+    return {
+        "deep": '{"zz": ' + "[" * 100_000 + "]" * 100_000 + ", " + rest,
+        "deep_object": '{"zz": ' + '{"a": ' * 50_000 + "1" + "}" * 50_000 + ", " + rest,
+        "huge_int": '{"zz": ' + "9" * 5000 + ", " + rest,
+        "long_int": '{"zz": -' + "1" * 101 + ", " + rest,
+        "nan": '{"zz": NaN, ' + rest,
+        "infinity": '{"zz": -Infinity, ' + rest,
+        "overflow": '{"zz": 1e999, ' + rest,
+        "duplicate_key": dup,
+        "surrogate": '{"zz": "\\ud800", ' + rest,
+        "surrogate_key": '{"\\udfff": 1, ' + rest,
+    }
+
+
+def _episodes_text() -> str:
+    step = {"prompt": "Pick?\n0: a\n1: b\nAnswer:", "options": ["a", "b"], "answer": 1}
+    return json.dumps({"kind": "cofine-episodes", "schema": 1}) + "\n" + json.dumps(
+        {"id": "e0", "group": "g", "steps": [step]}) + "\n"
+
+
+def _log_text() -> str:
+    from cofine.planner.interventions import KIND_EPISODE
+
+    return json.dumps({"kind": KIND_EPISODE, "run": "r", "scenario": "s", "n_steps": 3, "outcome": "success"}) + "\n"
+
+
+def _read_log(p):
+    from cofine.planner.interventions import read_log
+
+    return read_log(p)
+
+
+def _read_progress(p):
+    from cofine.planner.batch import _load_partial
+
+    return _load_partial(p, {})
+
+
+def _read_object(p):
+    from cofine.io import read_json_object
+
+    return read_json_object(p, "done-marker", "delete it")
+
+
+def _progress_text() -> str:
+    from cofine.planner.batch import PARTIAL_KIND
+
+    return json.dumps({"kind": PARTIAL_KIND, "run": {}}) + "\n" + json.dumps({"env_id": "x", "seed": 1}) + "\n"
+
+
+JSON_READERS = {  # reader, file name, valid text whose last line is a JSON object
+    "dataset": (read_dataset, "d.jsonl", dataset_text(1)),
+    "scores": (read_scores, "s.jsonl", scores_text(1)),
+    "calibration": (read_calibration, "c.json", json.dumps(CALIB) + "\n"),
+    "adapter_meta": READERS["adapter_meta"][:2] + (json.dumps(ADAPTER_META) + "\n",),
+    "episodes": (read_episodes, "e.jsonl", _episodes_text()),
+    "interventions": (_read_log, "log.jsonl", _log_text()),
+    "plan_progress": (_read_progress, "p.jsonl", _progress_text()),
+    "json_object": (_read_object, "done.json", json.dumps({"key": "k", "spec": {}}) + "\n"),
+}
+HOSTILE = list(_hostile('{"a": 1}'))
+
+
+@pytest.mark.parametrize("kind", JSON_READERS)
+def test_valid_json_reads(kind, tmp_path):
+    reader, name, text = JSON_READERS[kind]
+    (tmp_path / name).write_text(text)
+    assert reader(tmp_path / name) is not None
+
+
+@pytest.mark.parametrize("variant", HOSTILE)
+@pytest.mark.parametrize("kind", JSON_READERS)
+def test_hostile_json_is_refused_by_every_reader(kind, variant, tmp_path):
+    """Deep nesting, huge numbers, NaN/Infinity, a key twice and lone surrogates: one CofineError naming the
+    file (and its line), never RecursionError/ValueError, never silently the last value."""
+    reader, name, text = JSON_READERS[kind]
+    lines = text.splitlines(keepends=True)
+    p = tmp_path / name
+    p.write_text("".join(lines[:-1]) + _hostile(lines[-1])[variant] + "\n", errors="surrogatepass")
+    msg = expect_error(reader, p, "refused|nested too deeply")
+    if name.endswith(".jsonl"):
+        assert f"{name}:{len(lines)}" in msg, msg
+
+
+def test_a_key_twice_in_a_calibration_file_names_its_line(tmp_path):
+    p = tmp_path / "c.json"
+    text = json.dumps(CALIB, indent=1)
+    p.write_text(text.replace('"delta": 0.2,', '"delta": 0.2,\n "delta": 0.9,'))
+    msg = expect_error(read_calibration, p, "key 'delta' appears twice")
+    line = text.splitlines().index(' "delta": 0.2,') + 2
+    assert f"at line {line}" in msg, msg
+
+
+def test_lock_holder_record_that_is_hostile_reads_as_unknown(tmp_path):
+    from cofine.locks import _holder_text
+
+    for text in _hostile('{"pid": 1, "host": "h"}').values():
+        (tmp_path / ".x.lock").write_text(text, errors="surrogatepass")
+        assert _holder_text(tmp_path / ".x.lock") == "a process that has not recorded itself yet"
+
+
+@pytest.mark.parametrize(
+    "text,match",
+    [("a: &x [1, 2]\nb: *x\n", "alias"),
+     ("a: &a [1,1,1,1,1,1,1,1,1]\nb: &b [*a,*a,*a,*a,*a,*a,*a,*a,*a]\nc: &c [*b,*b,*b,*b,*b,*b,*b,*b,*b]\n", "alias"),
+     ("a: " + "[" * 100_000 + "\n", "nested"), ("a: " + "{b: " * 60 + "1" + "}" * 60 + "\n", "nested"),
+     ("a: " + "9" * 5000 + "\n", "refused")],
+)  # fmt: skip
+def test_yaml_alias_bombs_deep_nesting_and_huge_numbers(text, match, tmp_path):
+    p = tmp_path / "c.yaml"
+    p.write_text(text)
+    expect_error(read_yaml_mapping, p, match)
+
+
+def test_yaml_override_that_is_too_deep_is_an_error():
+    from cofine.config import apply_overrides
+
+    with pytest.raises(CofineError, match="nested deeper"):
+        apply_overrides({}, ["optim.lr=" + "[" * 10_000])
+
+
+def test_cli_refuses_deep_json_with_one_line(tmp_path, capsys):
+    p = tmp_path / "s.jsonl"
+    p.write_text(scores_text(1).splitlines()[0] + "\n" + "[" * 100_000 + "\n")
+    assert "nested too deeply" in _cli(capsys, "calibrate", str(p), "--out", str(tmp_path / "c.json"))
+    assert not (tmp_path / "c.json").exists()

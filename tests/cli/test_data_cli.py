@@ -1,4 +1,4 @@
-"""`cofine data generate|stats`: output, summaries and every bad input of issue 2."""
+"""`cofine data generate|stats`: output, summaries and every bad input."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Faults of issue 11: disk full on every writer, multi-file outputs all-or-nothing, --out naming a
+"""Faults: disk full on every writer, multi-file outputs all-or-nothing, --out naming a
 directory, read-only run folders, checkpoint temp folders, Ctrl-C with workers, adapter weights,
 plan's argument bounds and a too-small M_cal. Each is a one-line CofineError (exit 2) with nothing
 half-written."""
