@@ -107,9 +107,11 @@ def apply_overrides(data: dict, overrides: list[str]) -> dict:
             raise CofineError(f"override '{ov}' is not of the form key=value (e.g. train.lr=1e-4)")
         key, raw = ov.split("=", 1)
         try:
-            value = yaml.safe_load(raw) if raw != "" else ""
+            value = load_yaml(raw) if raw != "" else ""
         except yaml.YAMLError:
             value = raw
+        except CofineError as e:
+            raise CofineError(f"override '{key}=...': {e}") from None
         node = data
         parts = key.strip().split(".")
         for p in parts[:-1]:
@@ -179,8 +181,31 @@ def diff_keys(
     return out
 
 
+MAX_YAML_DEPTH = 50  # nesting levels of a config; deeper is refused (PyYAML itself would hit RecursionError)
+
+
 class _UniqueKeyLoader(yaml.SafeLoader):
-    """PyYAML's safe loader, except that a key repeated in one mapping is an error (PyYAML keeps the last)."""
+    """PyYAML's safe loader, except that a key repeated in one mapping is an error (PyYAML keeps the last),
+    aliases (``*name``) are refused (no alias bomb can expand, and no config needs them) and nesting
+    deeper than MAX_YAML_DEPTH is refused."""
+
+    _depth = 0
+
+    def compose_node(self, parent: Any, index: Any) -> Any:
+        if self.check_event(yaml.AliasEvent):
+            event = self.peek_event()
+            raise CofineError(
+                f"line {event.start_mark.line + 1}: the alias *{event.anchor} is refused (cofine reads no YAML "
+                "anchors or aliases, so none can expand without bound); write the value out"
+            )
+        self._depth += 1
+        try:
+            if self._depth > MAX_YAML_DEPTH:
+                mark = self.peek_event().start_mark
+                raise CofineError(f"line {mark.line + 1}: nested deeper than {MAX_YAML_DEPTH} levels; flatten it")
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
 
     def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict:
         seen: dict[Any, int] = {}
@@ -198,6 +223,17 @@ class _UniqueKeyLoader(yaml.SafeLoader):
         return super().construct_mapping(node, deep=deep)
 
 
+def load_yaml(text: str) -> Any:
+    """The one YAML parser: safe, unique keys, no aliases, depth ≤ MAX_YAML_DEPTH; an integer too long
+    for Python (4,300+ digits) is a CofineError too. Raises yaml.YAMLError for malformed YAML."""
+    try:
+        return yaml.load(text, Loader=_UniqueKeyLoader)
+    except RecursionError:
+        raise CofineError(f"nested too deeply (more than {MAX_YAML_DEPTH} levels); flatten it") from None
+    except ValueError as e:  # int() of a 4,300+ digit number
+        raise CofineError(f"a value is refused ({e}); give a shorter number") from None
+
+
 def read_yaml_mapping(path: str | Path, where: str = "configs/") -> dict:
     """The one YAML reader: the top-level mapping of ``path``. A missing, binary, non-UTF-8 or malformed
     file, a repeated key, a ``!!python`` tag or a non-mapping top level is a CofineError naming the file."""
@@ -206,7 +242,7 @@ def read_yaml_mapping(path: str | Path, where: str = "configs/") -> dict:
         raise CofineError(f"config file {p} does not exist; give a YAML file (see {where})")
     text = read_text(p, "config file", f"give a YAML file (see {where})")
     try:
-        data = yaml.load(text, Loader=_UniqueKeyLoader) or {}
+        data = load_yaml(text) or {}
     except yaml.YAMLError as e:
         raise CofineError(f"config file {p} is not valid YAML: {' '.join(str(e).split())}") from None
     except CofineError as e:

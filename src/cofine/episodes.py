@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from cofine.errors import CofineError
-from cofine.io import atomic_open, check_unique_scenario, iter_jsonl
+from cofine.io import atomic_open, check_unique_scenario, iter_jsonl, parse_json, to_json
 from cofine.labels import check_num_options
 
 KIND = "cofine-episodes"
@@ -154,7 +154,7 @@ def write_episodes(path: str | Path, episodes: Iterable[Episode], overwrite: boo
     with atomic_open(path, "w", overwrite=overwrite) as f:
         f.write(json.dumps({"kind": KIND, "schema": SCHEMA}) + "\n")
         for e in eps:
-            f.write(json.dumps(e.to_dict(), ensure_ascii=False, separators=(",", ":")) + "\n")
+            f.write(to_json(e.to_dict(), path, ensure_ascii=False, separators=(",", ":")) + "\n")
     return len(eps)
 
 
@@ -163,8 +163,8 @@ def is_episodes_file(path: str | Path) -> bool:
     try:
         with open(path, "rb") as f:
             first = f.readline(1 << 16)
-        return json.loads(first).get("kind") == KIND
-    except (OSError, ValueError, AttributeError):
+        return parse_json(first.decode("utf-8"), str(path), "", jsonl=True).get("kind") == KIND
+    except (OSError, ValueError, AttributeError, CofineError):
         return False
 
 

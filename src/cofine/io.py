@@ -13,8 +13,10 @@ import contextlib
 import errno
 import hashlib
 import json
+import math
 import os
 import platform
+import re
 import sys
 import tempfile
 from collections.abc import Iterable, Iterator
@@ -194,15 +196,24 @@ def atomic_write_text(path: str | Path, text: str, overwrite: bool = True) -> No
         f.write(text)
 
 
+def to_json(obj: Any, where: str | Path = "output", **kw: Any) -> str:
+    """``json.dumps`` that never writes NaN or Infinity (which are not JSON and which every cofine reader
+    refuses): such a value is a CofineError naming ``where``, raised before anything is written."""
+    try:
+        return json.dumps(obj, allow_nan=False, **kw)
+    except ValueError as e:
+        raise CofineError(f"cannot write {where}: {e} (a value is NaN or Infinity, which JSON cannot hold)") from None
+
+
 def atomic_write_json(path: str | Path, obj: Any, overwrite: bool = True) -> None:
-    atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=True) + "\n", overwrite=overwrite)
+    atomic_write_text(path, to_json(obj, path, indent=2, sort_keys=True) + "\n", overwrite=overwrite)
 
 
 def dump_jsonl(f: IO[str], records: Iterable[dict]) -> int:
     """Write records as JSON Lines to an open text file; returns the number written."""
     n = 0
     for rec in records:
-        f.write(json.dumps(rec, separators=(",", ":"), sort_keys=False) + "\n")
+        f.write(to_json(rec, getattr(f, "name", "output"), separators=(",", ":"), sort_keys=False) + "\n")
         n += 1
     return n
 
@@ -214,6 +225,114 @@ def write_jsonl(path: str | Path, records: Iterable[dict], overwrite: bool = Tru
 
 
 # ---------------------------------------------------------------- reading
+
+# The limits of the one JSON parser (:func:`parse_json`), stated in docs/contracts.md.
+MAX_INT_DIGITS = 100  # an integer longer than this is refused (Python itself refuses 4,300+ with ValueError)
+MAX_LINE_BYTES = 64 << 20  # a JSON Lines line (or a JSON file) larger than this is refused, not buffered
+# nesting deeper than Python's recursion limit (about 1,000 levels) is refused, never a RecursionError
+_SURROGATE_ESCAPE = re.compile(r"\\u[dD][89a-fA-F][0-9a-fA-F]{2}")
+
+
+class JSONRefused(CofineError):
+    """Whole JSON that no cofine writer makes (NaN, a key twice, too deep, ...): damage or tampering, never
+    a line torn by a kill, so readers that drop a torn last line still refuse it."""
+
+
+class _Refused(ValueError):
+    """A value the parser refuses; ``pattern`` finds it in the text (for the line number)."""
+
+    def __init__(self, reason: str, pattern: str) -> None:
+        super().__init__(reason)
+        self.reason, self.pattern = reason, pattern
+
+
+def _refuse_constant(name: str) -> Any:
+    raise _Refused(f"{name} is not a number JSON allows (only finite numbers)", r"(?<![\w\"])" + re.escape(name))
+
+
+def _parse_int(s: str) -> int:
+    if len(s.lstrip("-")) > MAX_INT_DIGITS:
+        raise _Refused(f"an integer of {len(s.lstrip('-'))} digits (at most {MAX_INT_DIGITS})", rf"\d{{{MAX_INT_DIGITS}}}")
+    return int(s)
+
+
+def _parse_float(s: str) -> float:
+    v = float(s)
+    if not math.isfinite(v):
+        raise _Refused(f"the number {s[:24]}{'...' if len(s) > 24 else ''} is too large (not a finite float)",
+                       re.escape(s[:24]))
+    return v
+
+
+def _object(pairs: list[tuple[str, Any]]) -> dict:
+    out: dict = {}
+    for k, v in pairs:
+        if k in out:
+            raise _Refused(f"key {k!r} appears twice in one object (which value is meant?)",
+                           re.escape(json.dumps(k)) + r"\s*:")
+        out[k] = v
+    return out
+
+
+_DECODER = json.JSONDecoder(object_pairs_hook=_object, parse_int=_parse_int, parse_float=_parse_float,
+                            parse_constant=_refuse_constant)
+
+
+def _line_of(text: str, pattern: str, nth: int = 1) -> int | None:
+    """The line of ``pattern``'s ``nth`` match in ``text`` (the second for a repeated key), or None."""
+    for i, m in enumerate(re.finditer(pattern, text), 1):
+        if i >= nth:
+            return text.count("\n", 0, m.start()) + 1
+    return None
+
+
+def _lone_surrogate(obj: Any) -> str | None:
+    """The first string in ``obj`` (keys included) holding a lone UTF-16 surrogate, or None."""
+    stack = [obj]
+    while stack:
+        x = stack.pop()
+        if isinstance(x, str):
+            try:
+                x.encode("utf-8")
+            except UnicodeEncodeError:
+                return x
+        elif isinstance(x, dict):
+            stack.extend(x.keys())
+            stack.extend(x.values())
+        elif isinstance(x, list):
+            stack.extend(x)
+    return None
+
+
+def parse_json(text: str, where: str, fix: str, jsonl: bool = False) -> Any:
+    """Parse one JSON text with cofine's limits: NaN/Infinity, a number that overflows a float, an integer
+    of more than MAX_INT_DIGITS digits, a key twice in one object, a lone surrogate (``"\\ud800"``, which
+    no UTF-8 file can hold) and nesting deeper than the recursion limit are each a CofineError naming
+    ``where`` (file:line for a JSON Lines line, the file and its line otherwise) and ``fix``; so is
+    malformed JSON. Every cofine reader of JSON goes through this function."""
+    at = "" if jsonl else " at line {}"
+    try:
+        obj = _DECODER.decode(text)
+    except json.JSONDecodeError as e:
+        if jsonl:
+            raise CofineError(f"{where} is not valid JSON ({e.msg}); the file is malformed or truncated, {fix}") from None
+        raise CofineError(f"{where} is not valid JSON ({e.msg} at line {e.lineno}); {fix}") from None
+    except RecursionError:
+        raise JSONRefused(f"{where} is nested too deeply (more levels of [ or {{ than the "
+                          f"recursion limit, about {sys.getrecursionlimit()}); "
+                          f"{fix}") from None
+    except _Refused as e:
+        line = None if jsonl else _line_of(text, e.pattern, 2 if "appears twice" in e.reason else 1)
+        raise JSONRefused(f"{where}{at.format(line) if line else ''} is refused: {e.reason}; {fix}") from None
+    except ValueError as e:  # any other limit of Python's own number parsing
+        raise JSONRefused(f"{where} is refused: {e}; {fix}") from None
+    if _SURROGATE_ESCAPE.search(text):
+        bad = _lone_surrogate(obj)
+        if bad is not None:
+            line = None if jsonl else _line_of(text, _SURROGATE_ESCAPE.pattern)
+            raise JSONRefused(f"{where}{at.format(line) if line else ''} is refused: the string {bad[:40]!r} holds a "
+                              f"lone UTF-16 surrogate (an escape like \\ud800 without its pair), which is not text; {fix}")
+    return obj
 
 
 def _binary_reason(head: bytes) -> str | None:
@@ -261,10 +380,7 @@ def read_text(path: str | Path, what: str = "file", fix: str = "give a UTF-8 tex
 def read_json_object(path: str | Path, what: str = "JSON file", fix: str = "regenerate it") -> dict:
     """The JSON object in ``path`` (through :func:`read_text`); anything else is a CofineError."""
     text = read_text(path, what, fix)
-    try:
-        obj = json.loads(text)
-    except json.JSONDecodeError as e:
-        raise CofineError(f"{what} {path} is not valid JSON ({e.msg} at line {e.lineno}); {fix}") from None
+    obj = parse_json(text, f"{what} {path}", fix)
     if not isinstance(obj, dict):
         raise CofineError(f"{what} {path} does not hold a JSON object; {fix}")
     return obj
@@ -277,16 +393,14 @@ def iter_jsonl(
     file:line and ``fix``; a binary or gzip file is refused before the first line."""
     path = Path(path)
     with _open_bytes(path, what, fix) as f:
-        for lineno, raw in enumerate(f, 1):
+        for lineno, raw in enumerate(iter(lambda: f.readline(MAX_LINE_BYTES + 1), b""), 1):
+            if len(raw) > MAX_LINE_BYTES:
+                raise CofineError(f"{path}:{lineno} is longer than {MAX_LINE_BYTES >> 20} MiB, the most one line "
+                                  f"may hold; {fix}")
             line = _decode(raw, f"{path}:{lineno}", fix)
             if not line.strip():
                 continue
-            try:
-                yield lineno, json.loads(line)
-            except json.JSONDecodeError as e:
-                raise CofineError(
-                    f"{path}:{lineno} is not valid JSON ({e.msg}); the file is malformed or truncated, {fix}"
-                ) from None
+            yield lineno, parse_json(line, f"{path}:{lineno}", fix, jsonl=True)
 
 
 def check_unique_scenario(seen: dict[str, int], scenario_id: str, lineno: int, where: str, fix: str) -> None:

@@ -33,6 +33,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from cofine.errors import CofineError
+from cofine.io import parse_json
 
 LOCK_NAME = ".cofine.lock"
 
@@ -78,9 +79,9 @@ def _pid_alive(pid: int) -> bool:
 def _holder_text(lock_path: Path) -> str:
     """'pid N on HOST since TIME (COMMAND)' from the lock file, as far as it can be read."""
     try:
-        info = json.loads(lock_path.read_text(encoding="utf-8"))
+        info = parse_json(lock_path.read_text(encoding="utf-8"), str(lock_path), "", jsonl=True)
         pid, host = int(info["pid"]), str(info["host"])
-    except (OSError, ValueError, KeyError, TypeError):
+    except (OSError, ValueError, KeyError, TypeError, CofineError):
         return "a process that has not recorded itself yet"
     text = f"pid {pid} on host {host} since {info.get('started', '?')} ({info.get('command', '?')})"
     if host == socket.gethostname() and not _pid_alive(pid):

@@ -9,7 +9,6 @@ Schema 1 files (six options at every step, as BabyAI) are read as they are. Pure
 
 from __future__ import annotations
 
-import json
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -18,7 +17,7 @@ import numpy as np
 
 from cofine.actions import NUM_ACTIONS
 from cofine.errors import CofineError
-from cofine.io import atomic_open, check_unique_scenario, iter_jsonl, sha256_file
+from cofine.io import atomic_open, check_unique_scenario, iter_jsonl, sha256_file, to_json
 from cofine.labels import MAX_OPTIONS, MIN_OPTIONS, pad_rows
 
 KIND = "cofine-scores"
@@ -55,11 +54,11 @@ def write_scores(path: str | Path, header: dict, records: list[dict], overwrite:
     for k in HEADER_KEYS:
         head.setdefault(k, None)
     with atomic_open(path, "w", overwrite=overwrite) as f:
-        f.write(json.dumps(head, separators=(",", ":")) + "\n")
+        f.write(to_json(head, path, separators=(",", ":")) + "\n")
         for rec in records:
             line = {k: _rows(rec[k]) if k == "probs" else _as_list(rec[k]) for k in RECORD_KEYS}
             line.update({k: _as_list(v) for k, v in rec.items() if k not in RECORD_KEYS})
-            f.write(json.dumps(line, separators=(",", ":")) + "\n")
+            f.write(to_json(line, path, separators=(",", ":")) + "\n")
 
 
 def _check_record(rec: Any, where: str, schema: int = SCHEMA) -> dict:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import time
 from collections import defaultdict
@@ -54,7 +53,7 @@ def run_generate(args: argparse.Namespace) -> int:
     from cofine.envs.dataset import DEFAULT_SIZES, check_families, generate_dataset, seed_base
     from cofine.envs.dataset_file import META_KIND, meta_path
     from cofine.envs.objects import check_distribution
-    from cofine.io import atomic_files, check_output_file, dump_jsonl, sha256_file, versions
+    from cofine.io import atomic_files, check_output_file, dump_jsonl, sha256_file, to_json, versions
     from cofine.locks import lock_output
 
     if args.distribution == "textworld":
@@ -107,7 +106,7 @@ def run_generate(args: argparse.Namespace) -> int:
             "versions": versions(),
         }
         with files.open(meta_path(out)) as f:
-            f.write(json.dumps(meta, indent=2, sort_keys=True) + "\n")
+            f.write(to_json(meta, out, indent=2, sort_keys=True) + "\n")
     rej = stats["rejections"]
     fams = ", ".join(f"{f} {c}" for f, c in stats["families"].items())
     print(

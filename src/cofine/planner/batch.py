@@ -9,7 +9,7 @@ from pathlib import Path
 
 from cofine.actions import ACTIONS
 from cofine.errors import CofineError
-from cofine.io import atomic_open
+from cofine.io import JSONRefused, atomic_open, parse_json, to_json
 from cofine.planner.helpers import Helper, OracleHelper
 from cofine.planner.loop import (
     Episode,
@@ -43,8 +43,11 @@ def _load_partial(path: Path, run_key: dict) -> list[dict]:
     good: list[dict] = []
     for lineno, line in enumerate(lines, 1):
         try:
-            good.append(json.loads(line))
-        except json.JSONDecodeError:
+            good.append(parse_json(line, f"{path}:{lineno}", "repair or delete that line, or pass --overwrite",
+                                   jsonl=True))
+        except JSONRefused:  # a whole line with a value no writer makes (NaN, a key twice, ...): not torn
+            raise
+        except CofineError:
             if lineno == len(lines):
                 break  # the last line, torn by a kill mid-write: dropped, the episode runs again
             raise CofineError(  # only the last line can be torn: a bad line before it is damage, not a kill
@@ -59,14 +62,14 @@ def _load_partial(path: Path, run_key: dict) -> list[dict]:
             "delete it or pass --overwrite to start again"
         )
     with atomic_open(path, "w") as f:  # rewrite without a torn tail, so appends stay valid JSONL
-        f.write("".join(json.dumps(x) + "\n" for x in good))
+        f.write("".join(to_json(x, path) + "\n" for x in good))
     return good[1:]
 
 
 def _append(path: Path, records: Sequence[dict]) -> None:
+    text = "".join(to_json(r, path) + "\n" for r in records)  # NaN is refused before the file is touched
     with open(path, "a", encoding="utf-8") as f:
-        for r in records:
-            f.write(json.dumps(r) + "\n")
+        f.write(text)
         f.flush()
         os.fsync(f.fileno())
 

@@ -9,7 +9,6 @@ the expert from the log alone.
 
 from __future__ import annotations
 
-import json
 import os
 import secrets
 import statistics
@@ -21,6 +20,7 @@ from pathlib import Path
 
 from cofine.actions import ACTIONS
 from cofine.errors import CofineError
+from cofine.io import JSONRefused, parse_json, to_json
 from cofine.planner.helpers import HelpAbandoned, Helper, HelpRequest
 from cofine.planner.loop import Episode
 
@@ -45,8 +45,8 @@ def _check_existing(path: Path) -> None:
         f.seek(-1, os.SEEK_END)
         last_byte = f.read(1)
     try:
-        kind = json.loads(first).get("kind")
-    except (json.JSONDecodeError, AttributeError, UnicodeDecodeError):
+        kind = parse_json(first.decode("utf-8"), f"{path}:1", "choose another --interventions path", jsonl=True).get("kind")
+    except (CofineError, AttributeError, UnicodeDecodeError):
         kind = None
     if kind not in (KIND_ANSWER, KIND_EPISODE):
         raise CofineError(f"{path} is not a cofine interventions log; choose another --interventions path")
@@ -75,7 +75,7 @@ class InterventionLog:
         """Write ``record`` as one line: a single os.write of the whole line, then fsync."""
         if self._fd is None:
             raise RuntimeError(f"interventions log {self.path} is closed")
-        data = (json.dumps(record, separators=(",", ":")) + "\n").encode("utf-8")
+        data = (to_json(record, self.path, separators=(",", ":")) + "\n").encode("utf-8")
         written = os.write(self._fd, data)
         if written != len(data):  # only a full disk does this; the reader drops the torn line
             raise CofineError(
@@ -187,6 +187,9 @@ class LoggingHelper:
         )
 
 
+_LOG_FIX = "give an interventions log written by `cofine plan` (this one is not, or is damaged)"
+
+
 def read_log(path: str | Path) -> list[dict]:
     """The lines of an interventions log; a torn last line (a crash mid-write) is dropped."""
     path = Path(path)
@@ -198,14 +201,13 @@ def read_log(path: str | Path) -> list[dict]:
         if not raw.strip():
             continue
         try:
-            rec = json.loads(raw)
-        except (json.JSONDecodeError, UnicodeDecodeError):
+            rec = parse_json(raw.decode("utf-8"), f"{path}:{i}", _LOG_FIX, jsonl=True)
+        except JSONRefused:  # a whole line with a value no writer makes (NaN, too deep, ...): not torn
+            raise
+        except (CofineError, UnicodeDecodeError):
             if i == len(lines):  # the last line, without its newline: torn
                 break
-            raise CofineError(
-                f"{path}:{i} is not valid JSON; give an interventions log written by `cofine plan` "
-                "(this one is not, or is damaged)"
-            ) from None
+            raise CofineError(f"{path}:{i} is not valid JSON; {_LOG_FIX}") from None
         if not isinstance(rec, dict) or rec.get("kind") not in (KIND_ANSWER, KIND_EPISODE):
             raise CofineError(f"{path}:{i} is not an interventions log line; is {path} a cofine log?")
         out.append(rec)

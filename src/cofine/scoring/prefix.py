@@ -31,7 +31,7 @@ import torch
 from torch import nn
 
 from cofine.errors import CofineError
-from cofine.io import atomic_open, atomic_write_text
+from cofine.io import atomic_open, atomic_write_text, parse_json
 from cofine.scoring.options import answer_logits, length_batches, pad_batch
 
 MANIFEST = "MANIFEST.json"
@@ -180,7 +180,8 @@ class PrefixCache:
             self.dir.mkdir(parents=True, exist_ok=True)
             if not manifest.exists():
                 atomic_write_text(manifest, json.dumps({"schema": SCHEMA, "setup": self.setup}, indent=2) + "\n")
-            held = json.loads(manifest.read_text(encoding="utf-8"))
+            held = parse_json(manifest.read_text(encoding="utf-8"), str(manifest),
+                              f"delete the folder {self.dir} and run again")
         except OSError as e:
             raise CofineError(f"cannot use prefix cache {self.dir}: {e.strerror}; pass a writable cache folder") from e
         except (ValueError, UnicodeDecodeError):

@@ -10,7 +10,6 @@ afterwards. A kill at any moment leaves ``latest.json`` naming a complete checkp
 from __future__ import annotations
 
 import io
-import json
 import os
 import random
 import shutil
@@ -110,11 +109,16 @@ def load_checkpoint(run_dir: Path) -> dict[str, Any] | None:
     latest = run_dir / CKPT_DIR / LATEST
     if not latest.is_file():
         return None
+    fix = "restart the run with --overwrite"
+    latest_rec = read_json_object(latest, "checkpoint pointer", fix)
+    name = latest_rec.get("dir")
+    if not isinstance(name, str) or not name or "/" in name or name in (".", ".."):
+        raise CofineError(f"checkpoint pointer {latest} names no checkpoint folder ({name!r}); {fix}")
+    d = run_dir / CKPT_DIR / name
+    state = read_json_object(d / "state.json", "checkpoint state", fix)
     try:
-        name = json.loads(latest.read_text())["dir"]
-        d = run_dir / CKPT_DIR / name
         return {
-            "state": json.loads((d / "state.json").read_text()),
+            "state": state,
             "trainable": torch.load(d / "trainable.pt", weights_only=True, map_location="cpu"),
             "optimizer": torch.load(d / "optimizer.pt", weights_only=True, map_location="cpu"),
             "torch_rng": torch.load(d / "rng.pt", weights_only=True, map_location="cpu"),

@@ -57,7 +57,6 @@ def add_lora(
 def load_init_adapter(model: nn.Module, adapter: str, base_identity: str, adapted_layers: list[int] | None) -> None:
     """Copy a saved adapter's LoRA weights into ``model`` (a warm start); refuses another base model,
     another set of adapted layers or another LoRA layout, naming the adapter and the fix."""
-    import json
     from pathlib import Path
 
     from peft import set_peft_model_state_dict
@@ -66,11 +65,13 @@ def load_init_adapter(model: nn.Module, adapter: str, base_identity: str, adapte
     path = Path(adapter)
     weights, meta_path = path / "adapter_model.safetensors", path / "cofine_adapter.json"
     fix = "pass the adapter/ folder of a finished `cofine train` run with the same model and lora.* keys"
+    from cofine.io import read_json_object
+
     try:
-        meta = json.loads(meta_path.read_text(encoding="utf-8"))
         state = load_file(str(weights))
     except (OSError, ValueError) as e:
         raise CofineError(f"init_adapter {adapter}: cannot read {weights.name} / {meta_path.name} ({e}); {fix}") from None
+    meta = read_json_object(meta_path, f"init_adapter {adapter}: cannot read", fix)
     if meta.get("base_model") != base_identity or meta.get("adapted_layers") != adapted_layers:
         raise CofineError(
             f"init_adapter {adapter} was trained for {meta.get('base_model')} on layers {meta.get('adapted_layers')}, "
