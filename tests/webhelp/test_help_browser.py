@@ -1,11 +1,11 @@
 """The web helper end to end in a real headless browser: Debian's Chromium driven by Playwright.
 
 `cofine plan --web` (tiny model, δ ≈ 0.007: every step asks, C(t) = all but "toggle") serves three
-episodes on a free loopback port, with --abandon-after 10:
+episodes on a free loopback port, with --abandon-after 15:
 
 1. the first page is closed at the first question (as a link preview or a one-shot screenshot does);
    a page opened later on the same URL gets the same question, and answers the episode with number keys;
-2. that page is closed at episode 2's first question and none comes back: after 10 s the episode is
+2. that page is closed at episode 2's first question and none comes back: after 15 s the episode is
    abandoned, by timeout, and the server goes on;
 3. a third page answers episode 3 by clicks (one double click, once "toggle", outside the set).
 
@@ -84,7 +84,7 @@ def test_web_helper_in_chromium(tmp_path, make_scores):
         "--out",
         str(out),
     ]
-    argv += ["--web", "--port", str(port), "--abandon-after", "10", "--interventions", str(log)]
+    argv += ["--web", "--port", str(port), "--abandon-after", "15", "--interventions", str(log)]
     proc = PlanProcess(argv, cwd=tmp_path)
     keyed, plan = expert_plan(GOTO, SEEDS[0]), expert_plan(GOTO, SEEDS[2])
 
@@ -121,10 +121,10 @@ def test_web_helper_in_chromium(tmp_path, make_scores):
                 page.keyboard.press(str(action))
                 if t == 0:
                     page.keyboard.press(str(action))
-            # episode 2: its page is closed and none comes back: abandoned after --abandon-after 10 s
+            # episode 2: its page is closed and none comes back: abandoned after --abandon-after 15 s
             question(page, 2, 0)
             page.close()
-            proc.wait_for(r"seed 55 GoTo: abandoned \(timeout: no page watched the question for 10 s\)", timeout=90)
+            proc.wait_for(r"seed 55 GoTo: abandoned \(timeout: no page watched the question for 15 s\)", timeout=90)
 
             # a request without the token (or with a wrong one) is refused
             base = url.split("/?token=")[0]
