@@ -405,3 +405,26 @@ def test_cli_refuses_deep_json_with_one_line(tmp_path, capsys):
     p.write_text(scores_text(1).splitlines()[0] + "\n" + "[" * 100_000 + "\n")
     assert "nested too deeply" in _cli(capsys, "calibrate", str(p), "--out", str(tmp_path / "c.json"))
     assert not (tmp_path / "c.json").exists()
+
+
+@pytest.mark.parametrize("qhat", ["NaN", "Infinity", "-Infinity", "1e999", "0.5", "-0.8", "1.8"])
+def test_calibration_qhat_must_be_finite_and_one_minus_delta(qhat, tmp_path):
+    p = tmp_path / "c.json"
+    p.write_text(json.dumps(CALIB).replace('"qhat": 0.8', f'"qhat": {qhat}'))
+    expect_error(read_calibration, p, "refused|1 - delta")
+
+
+def test_calibration_full_sets_qhat_one_delta_zero_reads(tmp_path):
+    p = tmp_path / "c.json"
+    p.write_text(json.dumps({**CALIB, "delta": 0.0, "qhat": 1.0, "full_sets": True, "k": 11}))
+    assert read_calibration(p)[0].qhat == 1.0
+
+
+def test_no_writer_writes_nan(tmp_path):
+    from cofine.io import atomic_write_json, write_jsonl
+
+    for write in (lambda p: atomic_write_json(p, {"qhat": float("nan")}),
+                  lambda p: write_jsonl(p, [{"x": [1.0, float("inf")]}])):  # fmt: skip
+        with pytest.raises(CofineError, match="NaN or Infinity"):
+            write(tmp_path / "out.json")
+        assert list(tmp_path.iterdir()) == []

@@ -50,6 +50,9 @@ def write_calibration(path: str | Path, record: dict, overwrite: bool = False) -
     atomic_write_json(path, record, overwrite=overwrite)
 
 
+QHAT_TOLERANCE = 1e-6  # q̂ and 1 − δ differ only by float rounding
+
+
 def _is_num(x: object) -> bool:
     return isinstance(x, int | float) and not isinstance(x, bool)
 
@@ -83,6 +86,13 @@ def check_calibration_record(rec: dict, where: str, fix: str) -> None:
         raise CofineError(f"{where}: delta {rec['delta']} is outside [0, 1]; {fix}")
     if rec["n"] < 1 or rec["k"] < 1:
         raise CofineError(f"{where}: k {rec['k']} and n {rec['n']} must be at least 1; {fix}")
+    # Algorithm 1 makes q̂ the k-th smallest nonconformity 1 − s and δ that same s, so q̂ = 1 − δ
+    # (and q̂ = 1, δ = 0 for full sets); a file where they disagree was edited or mixed from two runs.
+    if abs(rec["qhat"] - (1.0 - rec["delta"])) > QHAT_TOLERANCE:
+        raise CofineError(
+            f"{where}: qhat {rec['qhat']} is not 1 - delta = {1.0 - rec['delta']:.6g} (Algorithm 1 makes them "
+            f"agree); the file was edited or mixed from two runs, {fix}"
+        )
 
 
 def read_calibration(path: str | Path) -> tuple[Calibration, dict]:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import warnings
 from pathlib import Path
 
 from cofine.errors import CofineError
@@ -36,6 +37,45 @@ def read_adapter_meta(folder: Path, meta_name: str) -> dict:
     return meta
 
 
+def _is_number(v: object) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool)
+
+
+def _is_str_list(v: object) -> bool:
+    return isinstance(v, list) and all(isinstance(x, str) for x in v)
+
+
+def _is_int_list(v: object) -> bool:
+    return isinstance(v, list) and all(isinstance(x, int) and not isinstance(x, bool) for x in v)
+
+
+# adapter_config.json keys peft reads that a hand edit can break, each with its check and the words for it;
+# peft itself gives TypeError deep inside, or (a NaN lora_alpha) NaN scores, for a wrong type
+_CONFIG_CHECKS = {
+    "peft_type": (lambda v: isinstance(v, str), "a string such as \"LORA\""),
+    "r": (lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 1, "an integer >= 1"),
+    "lora_alpha": (lambda v: _is_number(v) and v > 0, "a number > 0"),
+    "lora_dropout": (lambda v: _is_number(v) and 0 <= v < 1, "a number in [0, 1)"),
+    "target_modules": (lambda v: v is None or isinstance(v, str) or (_is_str_list(v) and v), "module names (strings)"),
+    "layers_to_transform": (lambda v: v is None or (isinstance(v, int) and not isinstance(v, bool))
+                            or _is_int_list(v), "a layer index or a list of them"),
+    "modules_to_save": (lambda v: v is None or _is_str_list(v), "a list of module names or null"),
+    "base_model_name_or_path": (lambda v: v is None or isinstance(v, str), "a string or null"),
+    "bias": (lambda v: isinstance(v, str), "a string"),
+}
+
+
+def check_adapter_config(folder: Path) -> dict:
+    """``FOLDER/adapter_config.json``: a JSON object whose LoRA keys have peft's types (``r`` an integer,
+    ``lora_alpha`` a positive number, ``target_modules`` strings, ...)."""
+    path = folder / "adapter_config.json"
+    cfg = read_json_object(path, "adapter config", _FIX)
+    for key, (ok, says) in _CONFIG_CHECKS.items():
+        if key in cfg and not ok(cfg[key]):
+            raise CofineError(f"{path}: '{key}' must be {says}, got {cfg[key]!r}; {_FIX}")
+    return cfg
+
+
 def check_adapter_weights(folder: Path) -> Path:
     """The adapter's weights file, checked to exist and (safetensors) to be complete and readable."""
     found = [folder / name for name in WEIGHTS if (folder / name).is_file()]
@@ -54,6 +94,18 @@ def check_adapter_weights(folder: Path) -> Path:
             raise CofineError(f"adapter weights {weights} hold no tensors; {_FIX}")
     elif weights.stat().st_size == 0:
         raise CofineError(f"adapter weights {weights} are empty; {_FIX}")
+    else:  # a pickle: load it the safe way (tensors only) now, so garbage is an error here, not peft's traceback
+        import torch
+
+        try:
+            with warnings.catch_warnings():  # torch warns about the pickle protocol of garbage
+                warnings.simplefilter("ignore")
+                state = torch.load(weights, map_location="cpu", weights_only=True)
+        except Exception as e:  # UnpicklingError, EOFError, RuntimeError, ...: whatever a bad pickle raises
+            first = (str(e).splitlines() or [type(e).__name__])[0][:200]
+            raise CofineError(f"adapter weights {weights} are not a readable tensor file ({first}); {_FIX}") from None
+        if not isinstance(state, dict) or not state or not all(isinstance(v, torch.Tensor) for v in state.values()):
+            raise CofineError(f"adapter weights {weights} hold no tensors (not a state dict); {_FIX}")
     return weights
 
 

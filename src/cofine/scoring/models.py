@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import inspect
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -199,10 +201,9 @@ def _check_adapter(adapter: str, base_identity: str) -> Path:
         raise CofineError(
             f"adapter {adapter} has no adapter_config.json; pass a folder saved by `cofine train`"
         )
-    from cofine.io import read_json_object
-    from cofine.scoring.adapter_file import check_adapter_weights, read_adapter_meta
+    from cofine.scoring.adapter_file import check_adapter_config, check_adapter_weights, read_adapter_meta
 
-    read_json_object(path / "adapter_config.json", "adapter config", "pass a folder saved by `cofine train`")
+    check_adapter_config(path)
     check_adapter_weights(path)  # before peft: a folder without weights makes peft try the hub
     meta = read_adapter_meta(path, ADAPTER_META)
     trained_for = meta.get("base_model")
@@ -220,10 +221,16 @@ def _apply_adapter(model: torch.nn.Module, path: Path, base_identity: str, merge
 
     from cofine.scoring.adapter_file import read_adapter_meta
 
+    # missing or unexpected adapter keys (renamed tensors) would load as a fresh LoRA, scoring the base model
+    # under the adapter's name: an error, never peft's warning
+    strict = {"strict_adapter_check": "error"} if "strict_adapter_check" in inspect.signature(
+        PeftModel.from_pretrained).parameters else {}
     try:
-        peft_model = PeftModel.from_pretrained(model, str(path), is_trainable=not merge)
-    except (RuntimeError, ValueError, KeyError) as e:
-        first = str(e).splitlines()[0] if str(e) else type(e).__name__
+        with warnings.catch_warnings():
+            warnings.filterwarnings("error", message=".*(missing|unexpected) adapter keys.*")
+            peft_model = PeftModel.from_pretrained(model, str(path), is_trainable=not merge, **strict)
+    except (RuntimeError, ValueError, KeyError, TypeError, UserWarning) as e:
+        first = (str(e).splitlines()[0] if str(e) else type(e).__name__)[:300]
         raise CofineError(
             f"adapter {path} does not fit model {base_identity} ({first}); pass the matching --model"
         ) from None
