@@ -13,8 +13,9 @@ class TextWorldTask:
 
     Each step offers the admissible commands (capped and shuffled as in the episodes,
     :func:`cofine.textworld.play.step_options`) and the Appendix A-style prompt; ``expert()`` is TextWorld's
-    next planned command. ``mission`` is the objective, ``scene()`` is not given (the generic help display
-    shows the prompt and the options).
+    next planned command. The objective is ``objective``, not ``mission``: a task without a mission and a
+    scene gets its whole prompt (objective, observation, previous commands) shown to a person above the
+    options, on the terminal and on the ``--web`` page.
 
     Example::
 
@@ -37,7 +38,7 @@ class TextWorldTask:
             self._env.close()
         self._env = start(self.path)
         self._state = self._env.reset()
-        self.mission = " ".join((self._state["objective"] or "").split())
+        self.objective = " ".join((self._state["objective"] or "").split())
         self.commands: list[str] = []
         self.done = self.success = self.truncated = False
         self._offer()
@@ -52,7 +53,7 @@ class TextWorldTask:
         self._options, self._answer, _ = step_options(admissible or [anchor, "look"], anchor, self.seed, t)
         if self._expert_cmd is None:
             self._answer = None
-        self._prompt = textworld_prompt(self.mission, observation_of(self._state, t), self.commands, t,
+        self._prompt = textworld_prompt(self.objective, observation_of(self._state, t), self.commands, t,
                                         self._options)
 
     @property
