@@ -428,3 +428,56 @@ def test_no_writer_writes_nan(tmp_path):
         with pytest.raises(CofineError, match="NaN or Infinity"):
             write(tmp_path / "out.json")
         assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("eid", ["CartPole-v1", "cofine/MiniCity-GoTo-v0", "cofine/BabyAI-PickUp-v0",
+                                 "cofine/BabyAI-v0", "BabyAI-GoTo-v0"])  # fmt: skip
+def test_dataset_env_id_must_be_cofines_env_of_the_record(eid, tmp_path):
+    p = tmp_path / "d.jsonl"
+    p.write_text(json.dumps({**DATASET_REC, "env_id": eid}) + "\n")
+    expect_error(read_dataset, p, "'env_id'")
+
+
+def test_dataset_lone_surrogate_in_mission_or_percept(tmp_path):
+    p = tmp_path / "d.jsonl"
+    for old, new in (('"go to the red ball"', '"go to the \\ud800 ball"'), ('"red ball"', '"red \\udc00"')):
+        p.write_text(dataset_text(1).replace(old, new, 1))
+        expect_error(read_dataset, p, "lone UTF-16 surrogate")
+
+
+def test_plan_refuses_a_dataset_env_id_that_is_not_cofines(tmp_path, capsys):
+    (tmp_path / "cp.jsonl").write_text(json.dumps({"env_id": "CartPole-v1", "seed": 1}) + "\n")
+    (tmp_path / "c.json").write_text(json.dumps(CALIB))
+    msg = _cli(capsys, "plan", "--dataset", str(tmp_path / "cp.jsonl"), "--oracle", "--model", "tiny",
+               "--calibration", str(tmp_path / "c.json"))  # fmt: skip
+    assert "'CartPole-v1' is not one of cofine's environments" in msg
+
+
+@pytest.mark.parametrize(
+    "text,match",
+    [("1: a\nzz: b\n", "unknown config key"), ("optim:\n  lr: .nan\n", "finite number"),
+     ("optim:\n  lr: nan\n", "finite number"), ("optim:\n  lr: -.inf\n", "finite number"),
+     ("optim:\n  lr: 1.0e+999\n", "finite number"), ("optim:\n  lr: " + "9" * 400 + "\n", "finite number")],
+)  # fmt: skip
+def test_train_config_values_that_are_not_settings(text, match, tmp_path):
+    from cofine.training import load_train_config
+
+    p = tmp_path / "c.yaml"
+    p.write_text(text)
+    with pytest.raises(CofineError, match=match):
+        load_train_config(p)
+
+
+def test_experiment_folder_whose_config_is_nan(tmp_path, capsys):
+    out = tmp_path / "exp"
+    out.mkdir()
+    (out / "experiment.json").write_text('{"kind": "cofine-experiment", "config": NaN}')
+    assert "NaN" in _cli(capsys, "experiment", "smoke", "--out", str(out))
+
+
+@pytest.mark.parametrize("config", ["7", '"x"', "[1]", "null"])
+def test_experiment_folder_whose_config_is_not_a_mapping(config, tmp_path, capsys):
+    out = tmp_path / "exp"
+    out.mkdir()
+    (out / "experiment.json").write_text('{"kind": "cofine-experiment", "config": ' + config + "}")
+    assert "holds no config mapping" in _cli(capsys, "experiment", "smoke", "--out", str(out))

@@ -8,6 +8,7 @@ list the valid ones; the resolved config is a plain dict saved next to every run
 from __future__ import annotations
 
 import dataclasses
+import math
 import types
 import typing
 from collections.abc import Callable, Collection
@@ -57,7 +58,13 @@ def _check_type(value: Any, tp: Any, key: str) -> Any:
                 pass
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise CofineError(f"config key '{key}' must be a number, got {value!r}")
-        return float(value)
+        try:
+            value = float(value)
+        except OverflowError:  # an integer too large for a float
+            value = math.inf
+        if not math.isfinite(value):  # .nan, .inf, "nan": no setting means NaN or infinity
+            raise CofineError(f"config key '{key}' must be a finite number, got {value!r}")
+        return value
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
             raise CofineError(f"config key '{key}' must be an integer, got {value!r}")
@@ -79,7 +86,7 @@ def from_dict(cls: type[T], data: dict, prefix: str = "") -> T:
         raise CofineError(f"config section '{prefix or '<root>'}' must be a mapping, got {data!r}")
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
-    unknown = sorted(set(data) - set(fields))
+    unknown = sorted(set(data) - set(fields), key=repr)  # keys may mix types (1 and "a" in YAML)
     if unknown:
         where = f" in section '{prefix.rstrip('.')}'" if prefix else ""
         raise CofineError(

@@ -87,6 +87,10 @@ def _scenarios(args: argparse.Namespace) -> list[tuple[str, int]]:
             raise CofineError(f"dataset {args.dataset} has no scenarios; generate one with `cofine data generate`")
         try:
             scen = [(str(r["env_id"]), int(r["seed"])) for r in recs]
+            from cofine.envs.registry import check_env_id
+
+            for i, r in enumerate(recs, 1):
+                check_env_id(r["env_id"], f"dataset {args.dataset}, scenario {i}")
         except (KeyError, TypeError, ValueError):
             raise CofineError(f"dataset {args.dataset} lacks env_id/seed fields; regenerate it") from None
         if len(set(scen)) != len(scen):

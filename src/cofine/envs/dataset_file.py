@@ -15,6 +15,7 @@ from typing import Any
 from cofine.actions import NUM_ACTIONS
 from cofine.envs.levels import FAMILIES
 from cofine.envs.objects import DISTRIBUTIONS
+from cofine.envs.registry import env_id
 from cofine.errors import CofineError
 from cofine.io import check_unique_scenario, iter_jsonl, read_json_object, sha256_file
 
@@ -66,6 +67,12 @@ def check_record(rec: Any, where: str) -> dict:
     if rec["family"] not in FAMILIES or rec["distribution"] not in DISTRIBUTIONS:
         raise CofineError(
             f"{where} has unknown family/distribution {rec['family']!r}/{rec['distribution']!r}; {FIX}"
+        )
+    own = env_id(rec["distribution"], rec["family"])
+    if rec["env_id"] != own:  # another id would be made by gymnasium as some other env (CartPole-v1, ...)
+        raise CofineError(
+            f"{where}: 'env_id' {rec['env_id']!r} is not cofine's env of its distribution and family ({own!r}); "
+            f"{FIX}"
         )
     if not _is_int(rec["seed"]) or rec["seed"] < 0:
         raise CofineError(f"{where}: 'seed' must be a non-negative integer, got {rec['seed']!r}; {FIX}")

@@ -13,6 +13,7 @@ import gymnasium
 
 from cofine.envs.levels import FAMILIES
 from cofine.envs.objects import DISTRIBUTIONS
+from cofine.errors import CofineError
 
 _PREFIX = {"babyai": "BabyAI", "minicity": "MiniCity"}
 _ENTRY = {"babyai": "cofine.envs.levels:BabyAILevel", "minicity": "cofine.envs.levels:MiniCityLevel"}
@@ -22,6 +23,22 @@ def env_id(distribution: str, family: str | None = None) -> str:
     """The registered gymnasium id of a distribution, optionally restricted to one family."""
     name = _PREFIX[distribution] + (f"-{family}" if family else "")
     return f"cofine/{name}-v0"
+
+
+def env_ids() -> list[str]:
+    """Every env id cofine registers (a distribution, optionally one family)."""
+    return [env_id(dist, family) for dist in DISTRIBUTIONS for family in (None, *FAMILIES)]
+
+
+def check_env_id(eid: object, where: str) -> str:
+    """``eid`` if it is one of cofine's env ids, else a CofineError: gymnasium would make any other
+    registered env (CartPole-v1, ...), which has no grid, mission or expert."""
+    if eid not in env_ids():
+        raise CofineError(
+            f"{where}: env_id {eid!r} is not one of cofine's environments (cofine/BabyAI-<Family>-v0, "
+            "cofine/MiniCity-<Family>-v0, ...); regenerate it with `cofine data generate`"
+        )
+    return str(eid)
 
 
 def register_all() -> None:

@@ -59,7 +59,10 @@ def check_out(cfg: ExperimentConfig, out: Path, model: str | None) -> None:
     if state_path.is_file():
         saved = read_json_object(state_path, "experiment state (which config the folder holds)",
                                  fix="restore it, or pass a new --out")
-        old, new = strip_non_defining(saved.get("config", {})), defining_dict(cfg)
+        if saved.get("kind") != "cofine-experiment" or not isinstance(saved.get("config"), dict):
+            raise CofineError(f"experiment state {state_path} holds no config mapping (kind cofine-experiment, "
+                              "config {...}); restore it, or pass a new --out")
+        old, new = strip_non_defining(saved["config"]), defining_dict(cfg)
         diff = diff_keys(old, new)
         if diff:
             what = "; ".join(f"{k}: {_short(get_dotted(old, k, UNSET))} -> {_short(get_dotted(new, k, UNSET))}"
