@@ -37,6 +37,15 @@ def children(pid: int) -> list[int]:
     return kids
 
 
+def group_alive(pgid: int) -> bool:
+    """Whether any process of process group ``pgid`` is left."""
+    try:
+        os.killpg(pgid, 0)
+    except ProcessLookupError:
+        return False
+    return True
+
+
 def cmdline(pid: int) -> str:
     """The command line of ``pid``, arguments joined by spaces; "" once it is gone."""
     try:

@@ -21,7 +21,7 @@ import pytest
 from cofine.cli.main import main
 from cofine.errors import CofineError
 from cofine.io import atomic_write_json, write_jsonl
-from proctools import HANG_S, Clock, children, cpu_seconds, wait_until
+from proctools import HANG_S, Clock, children, cpu_seconds, group_alive, wait_until
 
 
 def one_line_error(capsys, argv: list[str], *needles: str) -> str:
@@ -289,6 +289,45 @@ def test_a_ctrl_c_while_the_pool_forks_is_not_lost(tmp_path):
                           env={**os.environ, "OMP_NUM_THREADS": "1"}, timeout=HANG_S)  # fmt: skip
     assert proc.returncode == 130 and proc.stderr == "cofine: interrupted\n", (proc.returncode, proc.stderr)
     assert list(tmp_path.iterdir()) == []
+
+
+SWEEP_WORKER_STOPPED_AS_ITS_POOL_FORKS = """
+import os, signal
+from cofine.envs.dataset import generate_dataset
+from cofine.workers import stop_worker
+signal.signal(signal.SIGTERM, stop_worker)  # as in a sweep worker
+import multiprocessing, time
+forks = []
+def sigterm_now():  # in the parent, right after the second fork: the pool does not know that worker yet
+    forks.append(1)
+    if len(forks) == 2:
+        (first,) = multiprocessing.active_children()
+        deadline = time.monotonic() + 600
+        while "pipe" not in open(f"/proc/{first.pid}/wchan").read() and time.monotonic() < deadline:
+            time.sleep(0.01)  # until the first worker waits for a task, holding the queue's lock
+        os.kill(os.getpid(), signal.SIGTERM)
+os.register_at_fork(after_in_parent=sigterm_now)
+generate_dataset("babyai", "train", 20000, workers=2, progress=False)
+"""
+
+
+@pytest.mark.slow
+def test_a_sweep_worker_stopped_as_its_pool_forks_leaves_no_process(tmp_path):
+    """A sweep worker's SIGTERM stops the processes it knows of, then exits. One that came while its
+    generation pool forked missed the worker being forked, which then waited for good on the queue's lock
+    that the stopped worker held (and held the sweep's stderr: the sweep's stop test hung reading it).
+    Pool workers end with their parent."""
+    err = tmp_path / "stderr"
+    with err.open("w") as f:
+        proc = subprocess.Popen([sys.executable, "-c", SWEEP_WORKER_STOPPED_AS_ITS_POOL_FORKS], stderr=f,
+                                env={**os.environ, "OMP_NUM_THREADS": "1"}, start_new_session=True)  # fmt: skip
+    try:
+        assert proc.wait(timeout=HANG_S) == 128 + signal.SIGTERM
+        wait_until(lambda: not group_alive(proc.pid), "every process of its session ends", timeout=60)
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert "Traceback" not in err.read_text(), err.read_text()
 
 
 def test_out_naming_an_input_is_refused(tmp_path, capsys, make_scores):

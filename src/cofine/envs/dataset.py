@@ -10,7 +10,9 @@ same records in the same order for any number of workers. Schema: docs/contracts
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import multiprocessing as mp
+import os
 import signal
 import sys
 import threading
@@ -146,8 +148,16 @@ def generate_dataset(
 
 
 def _ignore_sigint() -> None:
-    """Pool initializer: Ctrl-C goes to the whole process group; only the parent handles it."""
+    """Pool initializer: Ctrl-C goes to the whole process group; only the parent handles it. And the
+    worker ends with its parent (Linux): a parent stopped while it forked the pool (a sweep worker's
+    SIGTERM, which stops the processes it knows of) could not stop the one being forked, which was left
+    waiting on the pool's queue for good."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    parent = mp.parent_process()
+    with contextlib.suppress(AttributeError, OSError):  # prctl is Linux's
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    if parent is not None and os.getppid() != parent.pid:  # it was gone before that line
+        os._exit(1)
 
 
 @contextlib.contextmanager
