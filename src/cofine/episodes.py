@@ -121,15 +121,16 @@ def episode_from_dict(obj: Any, where: str) -> Episode:
     return Episode(obj["id"], obj["group"], tuple(parsed)).check(where)
 
 
-def read_episodes(path: str | Path) -> list[Episode]:
-    """Read and check an episodes file: header, every step's options and answer, unique ids."""
+def read_episodes(path: str | Path, digest: Any = None) -> list[Episode]:
+    """Read and check an episodes file: header, every step's options and answer, unique ids. ``digest``
+    (a hashlib object) receives the bytes as read."""
     path = Path(path)
     if not path.is_file():
         raise CofineError(f"episodes file {path} does not exist; write one with cofine.episodes.write_episodes")
     header = None
     out: list[Episode] = []
     seen: dict[str, int] = {}
-    for lineno, obj in iter_jsonl(path, _FIX, what="episodes file"):
+    for lineno, obj in iter_jsonl(path, _FIX, what="episodes file", digest=digest):
         where = f"{path}:{lineno}"
         if header is None:
             if not isinstance(obj, dict) or obj.get("kind") != KIND:

@@ -387,13 +387,16 @@ def read_json_object(path: str | Path, what: str = "JSON file", fix: str = "rege
 
 
 def iter_jsonl(
-    path: str | Path, fix: str = "regenerate it", what: str = "file"
+    path: str | Path, fix: str = "regenerate it", what: str = "file", digest: Any = None
 ) -> Iterator[tuple[int, Any]]:
     """(line number, parsed value) for each non-blank line; malformed JSON or non-UTF-8 bytes name
-    file:line and ``fix``; a binary or gzip file is refused before the first line."""
+    file:line and ``fix``; a binary or gzip file is refused before the first line. ``digest`` (a hashlib
+    object) is updated with every byte as it is read: the hash of what was parsed, not of the file later."""
     path = Path(path)
     with _open_bytes(path, what, fix) as f:
         for lineno, raw in enumerate(iter(lambda: f.readline(MAX_LINE_BYTES + 1), b""), 1):
+            if digest is not None:
+                digest.update(raw)
             if len(raw) > MAX_LINE_BYTES:
                 raise CofineError(f"{path}:{lineno} is longer than {MAX_LINE_BYTES >> 20} MiB, the most one line "
                                   f"may hold; {fix}")

@@ -8,6 +8,7 @@ prompts are kept in ``--cache`` (default: a hidden folder beside ``--out``, remo
 from __future__ import annotations
 
 import argparse
+import hashlib
 import shutil
 import sys
 import time
@@ -69,8 +70,9 @@ def run(args: argparse.Namespace) -> int:
     if args.max_tokens is not None and args.max_tokens < 1:
         raise CofineError(f"--max-tokens {args.max_tokens} must be at least 1 (padded tokens per batch)")
     check_style(args.style)
-    episodes = read_episodes(args.dataset) if is_episodes_file(args.dataset) else None
-    records = read_dataset(args.dataset) if episodes is None else None
+    read_digest = hashlib.sha256()  # of the bytes read and scored, whatever the file holds later
+    episodes = read_episodes(args.dataset, read_digest) if is_episodes_file(args.dataset) else None
+    records = read_dataset(args.dataset, read_digest) if episodes is None else None
     lock_output(out)  # one writer of --out and of its resume cache (rank 0 only under a launcher)
     check_output_file(out, "--out", args.overwrite)  # again, locked: a writer may have finished it meanwhile
     shard = Shard.from_env()
@@ -89,7 +91,8 @@ def run(args: argparse.Namespace) -> int:
     probs = scorer.score_dataset(records, args.style) if episodes is None else scorer.score_episodes(episodes)
     elapsed = time.perf_counter() - t0
     if shard.is_main:
-        header = scores_header(loaded, args.style if episodes is None else None, args.dataset)
+        header = scores_header(loaded, args.style if episodes is None else None, args.dataset,
+                               dataset_sha256=read_digest.hexdigest())
         rows = score_rows(records, probs) if episodes is None else episode_rows(episodes, probs)
         write_scores(out, header, rows, overwrite=args.overwrite)
         n = sum(len(p) for p in probs)

@@ -9,6 +9,7 @@ scenario ids, and that ``FILE.meta.json`` (when present) vouches for exactly the
 
 from __future__ import annotations
 
+import hashlib
 from pathlib import Path
 from typing import Any
 
@@ -89,8 +90,9 @@ def check_record(rec: Any, where: str) -> dict:
     return rec
 
 
-def check_meta(path: Path) -> None:
-    """If ``FILE.meta.json`` exists, it must be a dataset meta whose sha256 is that of ``FILE``."""
+def check_meta(path: Path, sha256: str | None = None) -> None:
+    """If ``FILE.meta.json`` exists, it must be a dataset meta whose sha256 is that of ``FILE`` (``sha256``:
+    of the bytes already read, else the file is hashed now)."""
     meta = meta_path(path)
     if not meta.exists():
         return
@@ -98,24 +100,26 @@ def check_meta(path: Path) -> None:
     rec = read_json_object(meta, "dataset metadata", fix)
     if rec.get("kind") != META_KIND or not isinstance(rec.get("sha256"), str):
         raise CofineError(f"{meta} is not the metadata of a cofine dataset (kind {META_KIND!r}, sha256); {fix}")
-    if rec["sha256"] != sha256_file(path):
+    if rec["sha256"] != (sha256 or sha256_file(path)):
         raise CofineError(
             f"{path} does not match its metadata {meta} (sha256 differs: the pair was not written by one "
             f"`cofine data generate`, or the file was edited); {fix}, or delete {meta.name} if the edit is yours"
         )
 
 
-def read_dataset(path: str | Path) -> list[dict]:
-    """Read and validate a dataset JSONL file: the records, or a CofineError naming file:line and the fix."""
+def read_dataset(path: str | Path, digest: Any = None) -> list[dict]:
+    """Read and validate a dataset JSONL file: the records, or a CofineError naming file:line and the fix.
+    ``digest`` (``hashlib.sha256()``) receives the bytes as read, so the caller can vouch for exactly them."""
     path = Path(path)
     records: list[dict] = []
     seen: dict[str, int] = {}
-    for lineno, rec in iter_jsonl(path, FIX, what="dataset"):
+    digest = hashlib.sha256() if digest is None else digest
+    for lineno, rec in iter_jsonl(path, FIX, what="dataset", digest=digest):
         where = f"{path}:{lineno}"
         check_record(rec, where)
         check_unique_scenario(seen, rec["id"], lineno, where, FIX)
         records.append(rec)
     if not records:
         raise CofineError(f"dataset {path} has no scenarios; generate one with `cofine data generate`")
-    check_meta(path)
+    check_meta(path, digest.hexdigest())
     return records

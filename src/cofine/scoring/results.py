@@ -15,12 +15,14 @@ from cofine.scoring.models import LoadedModel
 
 
 def scores_header(
-    loaded: LoadedModel, style: str, dataset_path: str | Path, dataset_label: str | None = None
+    loaded: LoadedModel, style: str, dataset_path: str | Path, dataset_label: str | None = None,
+    dataset_sha256: str | None = None,
 ) -> dict[str, Any]:
     """The header of a scores file for ``loaded`` scoring ``dataset_path`` with prompt ``style``.
 
     ``dataset_label`` is what the "dataset" field says (default: ``dataset_path`` as given, e.g. a path
-    relative to a run folder); "dataset_sha256" is always the hash of the file at ``dataset_path``.
+    relative to a run folder); "dataset_sha256" is ``dataset_sha256``, the hash of the bytes that were read
+    and scored (pass it: a file replaced while scoring ran must not be vouched for), else of the file now.
     ``write_scores`` adds kind, schema and n_scenarios.
     """
     return {
@@ -28,7 +30,7 @@ def scores_header(
         "adapter": loaded.adapter_identity,
         "prompt_style": style,
         "dataset": str(dataset_path) if dataset_label is None else dataset_label,
-        "dataset_sha256": sha256_file(dataset_path),
+        "dataset_sha256": dataset_sha256 or sha256_file(dataset_path),
         "dtype": loaded.dtype_name,
         "answer_prefix": loaded.answer_prefix,
         "versions": versions(),
