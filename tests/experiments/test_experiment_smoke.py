@@ -11,7 +11,7 @@ import pytest
 from cofine.cli.main import main
 from cofine.conformal import evaluate_sets
 from cofine.scores_file import as_arrays, read_scores
-from proctools import Clock, children, cmdline, cpu_seconds, wait_until
+from proctools import Clock, children, cmdline, cpu_seconds, group_alive, wait_until
 
 pytestmark = pytest.mark.slow
 
@@ -151,16 +151,20 @@ def _workers(pid: int) -> list[int]:
 
 
 def _stop_when(cmd: list[str], needle: str, how: str, wait_for_grandchildren: bool = False) -> str:
-    """Start ``cmd`` in its own session and stop it as ``how`` says a few seconds after a stderr line holds
-    ``needle`` (or once a worker has processes of its own); returns its stderr. It must exit 130."""
+    """Start ``cmd`` in its own session and stop it as ``how`` says once, after a stderr line holds
+    ``needle``, both workers have run 2 s of CPU (or a worker has processes of its own); returns its
+    stderr. It must exit 130, and no process of its session may be left."""
+    import contextlib
     import os
     import signal
     import subprocess
+    import threading
     import time
 
     proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, start_new_session=True,
                             env={**os.environ, "OMP_NUM_THREADS": "1"})
-    seen = []
+    seen, rest = [], []
+    reader = threading.Thread(target=lambda: rest.extend(proc.stderr), daemon=True)
     try:
         for line in proc.stderr:
             seen.append(line)
@@ -168,6 +172,7 @@ def _stop_when(cmd: list[str], needle: str, how: str, wait_for_grandchildren: bo
                 break
         else:
             raise AssertionError(f"the sweep ended before {needle!r}:\n{''.join(seen)}")
+        reader.start()  # the rest of stderr: it ends when every process of the sweep has closed it
         if wait_for_grandchildren:  # the data sub-run's generation pool is up
             wait_until(lambda: _grandchildren(proc.pid), "a worker's generation pool starts", proc)
         else:  # both workers are inside a sub-run (torch imported, tqdm's lock taken), however busy the CPU
@@ -178,19 +183,22 @@ def _stop_when(cmd: list[str], needle: str, how: str, wait_for_grandchildren: bo
             proc.send_signal(signal.SIGTERM)
         else:
             os.killpg(proc.pid, signal.SIGINT)
-        err = "".join(seen) + proc.stderr.read()
         stopped_in = clock.until_exit(f"the sweep after {how}")
-        assert proc.wait() == 130 and stopped_in < 30, (stopped_in, err)
+        rc = proc.wait()
+        for _ in range(40):  # no process of the sweep's session is left (the resource tracker exits last)
+            if not group_alive(proc.pid):
+                break
+            time.sleep(0.25)
+        left = group_alive(proc.pid)
     finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-    for _ in range(40):  # no process of the sweep's session is left (the resource tracker exits last)
-        try:
-            os.killpg(proc.pid, 0)
-        except ProcessLookupError:
-            return err
-        time.sleep(0.25)
-    raise AssertionError(f"processes of the stopped sweep are still running 10 s later:\n{err}")
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)  # what is left, so that stderr ends
+        if reader.is_alive():
+            reader.join()
+    err = "".join(seen + rest)
+    assert rc == 130 and stopped_in < 30, (rc, stopped_in, err)
+    assert not left, f"processes of the stopped sweep are still running 10 s later:\n{err}"
+    return err
 
 
 HOW = ["SIGTERM to the main process", "Ctrl-C to the process group"]
