@@ -102,6 +102,17 @@ def from_dict(cls: type[T], data: dict, prefix: str = "") -> T:
     return cls(**kwargs)
 
 
+MAX_SEED = 2**63 - 1  # torch, numpy and random all take seeds in 0..MAX_SEED (torch overflows past 2**64)
+
+
+def check_seed(seed: Any, what: str) -> int:
+    """``seed`` if it is an integer in 0..MAX_SEED, else a CofineError naming ``what`` (e.g. "--seed")."""
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= MAX_SEED:
+        shown = repr(seed) if len(repr(seed)) <= 40 else repr(seed)[:37] + "..."
+        raise CofineError(f"{what} {shown} is not a seed: give an integer in 0..2**63-1, e.g. 0")
+    return seed
+
+
 def to_dict(cfg: Any) -> dict:
     """The config dataclass ``cfg`` as a nested plain dict (what is saved next to every run)."""
     return dataclasses.asdict(cfg)

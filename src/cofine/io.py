@@ -17,6 +17,7 @@ import math
 import os
 import platform
 import re
+import stat
 import sys
 import tempfile
 from collections.abc import Iterable, Iterator
@@ -72,6 +73,43 @@ def disk_full_means(message: str) -> Iterator[None]:
         raise
 
 
+def _kind_of(mode: int) -> str:
+    return ("a FIFO (named pipe)" if stat.S_ISFIFO(mode) else "a character device" if stat.S_ISCHR(mode)
+            else "a block device" if stat.S_ISBLK(mode) else "a socket" if stat.S_ISSOCK(mode)
+            else "a directory" if stat.S_ISDIR(mode) else "not a regular file")
+
+
+def check_not_special(path: str | Path, flag: str = "--out") -> None:
+    """Refuse an output path that exists and is not a regular file (through links): writing to a FIFO
+    blocks forever, a device or socket is no file to replace."""
+    try:
+        mode = os.stat(path).st_mode
+    except OSError:
+        return  # absent (or a dangling link): nothing to check yet
+    if not stat.S_ISREG(mode) and not stat.S_ISDIR(mode):
+        raise CofineError(f"{flag} {path} is {_kind_of(mode)}, not a regular file; give the path of a file to write")
+
+
+def open_regular(path: str | Path, flags: int, what: str, fix: str, mode: int = 0o644) -> int:
+    """``os.open`` of a file cofine appends to or creates at a fixed name, without blocking or following
+    links: a FIFO (which would block the open forever), a device, a socket or a symbolic link at ``path``
+    is a CofineError naming ``what`` and ``fix``; returns a blocking descriptor of a regular file."""
+    try:
+        fd = os.open(path, flags | os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC, mode)
+    except OSError as e:
+        if e.errno == errno.ELOOP:
+            raise CofineError(f"{what} {path} is a symbolic link, which cofine does not follow; {fix}") from None
+        if e.errno == errno.ENXIO:  # a FIFO that no process reads
+            raise CofineError(f"{what} {path} is a FIFO (named pipe), not a regular file; {fix}") from None
+        raise CofineError(f"cannot write {what} {path}: {e.strerror}; {fix}") from None
+    st = os.fstat(fd)
+    if not stat.S_ISREG(st.st_mode):
+        os.close(fd)
+        raise CofineError(f"{what} {path} is {_kind_of(st.st_mode)}, not a regular file; {fix}")
+    os.set_blocking(fd, True)
+    return fd
+
+
 def check_output_file(
     path: str | Path, flag: str = "--out", overwrite: bool = False, inputs: Iterable[str | Path | None] = ()
 ) -> Path:
@@ -80,6 +118,7 @@ def check_output_file(
     out = Path(path)
     if out.is_dir():
         raise CofineError(f"{flag} {out} is a directory; give the path of a file to write")
+    check_not_special(out, flag)
     for src in inputs:
         if src is not None and out.exists() and Path(src).exists() and os.path.samefile(out, src):
             raise CofineError(f"{flag} {out} is also an input of this command; write the result to another file")
@@ -105,6 +144,7 @@ def _temp_beside(path: Path, mode: str) -> Iterator[tuple[IO[Any], str]]:
     """Open a temp file beside ``path``; yields (file, temp path); fsyncs on success, removes it on error."""
     if path.is_dir():
         raise CofineError(f"{path} is a directory; give the path of a file to write")
+    check_not_special(path, "output")  # renaming over a FIFO or device would replace it
     parent = path.parent if str(path.parent) else Path(".")
     try:
         parent.mkdir(parents=True, exist_ok=True)

@@ -6,6 +6,7 @@ Kept apart from ``cli/plan.py`` so that the planner CLI needs one call: :func:`c
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 
 from cofine.errors import CofineError
@@ -24,6 +25,17 @@ def check_plan_scenarios(seed: int, n: int | None) -> None:
             f"--n {n} is outside 1..{MAX_PLAN_SCENARIOS}; run at most {MAX_PLAN_SCENARIOS} scenarios per "
             "command (split a larger run over several --seed ranges and --out files)"
         )
+
+
+def check_plan_numbers(args: argparse.Namespace) -> None:
+    """``--batch-episodes`` a count >= 1 (0 was silently 1) and ``--abandon-after`` a finite number of
+    seconds > 0 (NaN compared false with every deadline, so it silently turned abandonment off)."""
+    batch = getattr(args, "batch_episodes", 1)
+    if batch is not None and batch < 1:
+        raise CofineError(f"--batch-episodes {batch} must be at least 1 (episodes run in lockstep), e.g. 8")
+    after = getattr(args, "abandon_after", 600.0)
+    if after is not None and not (math.isfinite(after) and after > 0):
+        raise CofineError(f"--abandon-after {after} must be a finite number of seconds > 0, e.g. 600")
 
 
 def check_gif_path(gif: str | None) -> None:
@@ -45,6 +57,7 @@ def check_plan_args(args: argparse.Namespace) -> Path | None:
     from cofine.locks import lock_output
 
     check_plan_scenarios(args.seed, args.n)
+    check_plan_numbers(args)
     check_gif_path(args.gif)
     if args.out is None:
         return None

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from cofine.actions import ACTIONS
 from cofine.errors import CofineError
-from cofine.io import JSONRefused, atomic_open, parse_json, to_json
+from cofine.io import JSONRefused, atomic_open, open_regular, parse_json, to_json
 from cofine.planner.helpers import Helper, OracleHelper
 from cofine.planner.loop import (
     Episode,
@@ -68,7 +68,9 @@ def _load_partial(path: Path, run_key: dict) -> list[dict]:
 
 def _append(path: Path, records: Sequence[dict]) -> None:
     text = "".join(to_json(r, path) + "\n" for r in records)  # NaN is refused before the file is touched
-    with open(path, "a", encoding="utf-8") as f:
+    fd = open_regular(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, "plan progress file",
+                      "remove it or choose another --out")
+    with os.fdopen(fd, "a", encoding="utf-8") as f:
         f.write(text)
         f.flush()
         os.fsync(f.fileno())

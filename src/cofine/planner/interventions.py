@@ -20,7 +20,7 @@ from pathlib import Path
 
 from cofine.actions import ACTIONS
 from cofine.errors import CofineError
-from cofine.io import JSONRefused, parse_json, to_json
+from cofine.io import JSONRefused, check_not_special, open_regular, parse_json, to_json
 from cofine.planner.helpers import HelpAbandoned, Helper, HelpRequest
 from cofine.planner.loop import Episode
 
@@ -36,6 +36,7 @@ def new_run_id() -> str:
 
 def _check_existing(path: Path) -> None:
     """An existing log must be ours and end with a whole line, else appending would corrupt it."""
+    check_not_special(path, "--interventions")  # a FIFO there would block the open forever
     if not path.exists() or path.stat().st_size == 0:
         return
     if not path.is_file():
@@ -64,7 +65,8 @@ class InterventionLog:
         _check_existing(self.path)
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._fd: int | None = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+            self._fd: int | None = open_regular(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, "interventions log",
+                                                "choose another --interventions path")
         except OSError as e:
             raise CofineError(
                 f"cannot write interventions log {self.path}: {e.strerror}; choose a writable --interventions path"

@@ -53,6 +53,15 @@ def resolve_device(device: str | None) -> torch.device:
         ) from None
     if dev.type == "cuda" and not torch.cuda.is_available():
         raise CofineError(f"--device {device} was asked for but CUDA is not available; use --device cpu")
+    if dev.type == "cuda" and dev.index is not None and dev.index >= torch.cuda.device_count():
+        raise CofineError(f"--device {device}: this machine has {torch.cuda.device_count()} CUDA device(s) "
+                          f"(cuda:0..cuda:{torch.cuda.device_count() - 1}); pick one of those")
+    mps = getattr(torch.backends, "mps", None)
+    if dev.type == "mps" and not (mps is not None and mps.is_available()):
+        raise CofineError(f"--device {device} was asked for but this torch has no MPS (Apple GPU) support; "
+                          "use --device cpu")
+    if dev.type not in ("cpu", "cuda", "mps"):  # meta holds no data; xla, hpu, ... are not supported
+        raise CofineError(f"--device {device!r} cannot run a model here; use auto, cpu, cuda or cuda:N")
     return dev
 
 

@@ -50,9 +50,12 @@ def parse_tiny(name: str) -> int:
     if not seed:
         return 0
     try:
-        return int(seed)
+        value = int(seed)
     except ValueError:
-        raise CofineError(f"--model {name!r}: the tiny model takes an integer seed, e.g. tiny:0") from None
+        raise CofineError(f"--model {name[:40]!r}: the tiny model takes an integer seed, e.g. tiny:0") from None
+    from cofine.config import check_seed
+
+    return check_seed(value, "--model tiny: seed")
 
 
 def tiny_config(**overrides):

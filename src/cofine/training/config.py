@@ -11,7 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from cofine.config import load_config
+from cofine.config import check_seed, load_config
 from cofine.envs import FAMILIES
 from cofine.errors import CofineError
 from cofine.training.curriculum import check_schedule
@@ -127,6 +127,7 @@ def _alias_override(ov: str) -> str:
 
 def validate(cfg: TrainConfig) -> TrainConfig:
     """Check values the type system cannot (ranges, names) and resolve λ; returns ``cfg``."""
+    check_seed(cfg.optim.seed, "optim.seed (--seed)")
     m = cfg.method
     m.lam = check_method(m.name, m.lam, m.psi)  # None -> the method's default λ
     if cfg.conformal.K <= 0:
