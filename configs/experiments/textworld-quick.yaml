@@ -14,7 +14,7 @@ data:
   n_cal: 30  # the smallest M_cal with k <= n at 1−α = 0.96 is 24
   n_val: 30
   n_ood: 9
-  n_cal_train: 15
+  n_cal_train: 20  # >= 19: k <= D at 1−α = 0.95 for δ inside fine-tuning
 methods:
   pretrained: true
   ua: true
