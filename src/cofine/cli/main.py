@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import importlib
 import os
 import signal
 import sys
 import threading
+from typing import TYPE_CHECKING
 
 # Spinning OpenMP workers made torch 4-70x slower on a shared 2-core CPU (docs/scoring.md); must be
 # set before torch is imported. An explicit user setting wins.
@@ -16,13 +16,20 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 from cofine import __version__
 from cofine.errors import CofineError
-from cofine.locks import release_all
+
+if TYPE_CHECKING:
+    import argparse
+
+# everything else (the sub-commands, cofine.locks, numpy, torch) is imported inside main(), after its
+# Ctrl-C and SIGTERM handlers are installed: an interrupt during those imports is then one line, not a traceback
 
 # sub-command modules; each defines register(subparsers) and sets args.func
 _COMMANDS = ["data", "score", "calibrate", "evaluate", "plan", "interventions", "train", "experiment"]
 
 
 def build_parser() -> argparse.ArgumentParser:
+    import argparse  # here, not at the top: main() installs its signal handlers before any slow import
+
     parser = argparse.ArgumentParser(prog="cofine", description="Conformal LLM planners and CoFineLLM fine-tuning.")
     parser.add_argument("--version", action="version", version=f"cofine {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -64,11 +71,33 @@ def _on_sigint(signum: int, frame: object) -> None:
     raise KeyboardInterrupt
 
 
+def _on_sigterm(signum: int, frame: object) -> None:
+    """``kill PID`` stops a command as Ctrl-C does: its clean-up runs (pools terminated, temp files and
+    locks removed) and it exits 130 with one line, instead of dying silently mid-write."""
+    global _SIGINT_SEEN
+    _SIGINT_SEEN = True
+    raise KeyboardInterrupt
+
+
+def _child_default_sigterm() -> None:
+    """In a forked child (a scenario-generation pool worker), SIGTERM is the default again: the pool's
+    terminate() must end the worker quietly, not raise KeyboardInterrupt inside it (a traceback each)."""
+    if signal.getsignal(signal.SIGTERM) is _on_sigterm:
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_child_default_sigterm)
+
+
 def main(argv: list[str] | None = None) -> int:
-    own = threading.current_thread() is threading.main_thread()
-    own = own and signal.getsignal(signal.SIGINT) is signal.default_int_handler  # not where it is ignored
+    main_thread = threading.current_thread() is threading.main_thread()
+    own = main_thread and signal.getsignal(signal.SIGINT) is signal.default_int_handler  # not where it is ignored
+    own_term = main_thread and signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # not under a test runner's
     if own:
         signal.signal(signal.SIGINT, _on_sigint)
+    if own_term:
+        signal.signal(signal.SIGTERM, _on_sigterm)
     try:
         return _run(parse_args(argv))
     except KeyboardInterrupt:  # Ctrl-C while the sub-commands are imported (seconds on a busy machine)
@@ -80,9 +109,13 @@ def main(argv: list[str] | None = None) -> int:
         print("cofine: interrupted", file=sys.stderr)
         return 130
     finally:
-        release_all()  # the command is over: its run folders and outputs are free again
+        locks = sys.modules.get("cofine.locks")  # imported by whichever command took a lock
+        if locks is not None:
+            locks.release_all()  # the command is over: its run folders and outputs are free again
         if own:
             signal.signal(signal.SIGINT, signal.default_int_handler)
+        if own_term:
+            signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 def _run(args: argparse.Namespace) -> int:
