@@ -11,7 +11,6 @@ from __future__ import annotations
 import contextlib
 import errno
 import ipaddress
-import json
 import secrets
 import socket
 import sys
@@ -25,6 +24,7 @@ from starlette.responses import HTMLResponse, JSONResponse, PlainTextResponse, R
 from starlette.routing import Route
 
 from cofine.errors import CofineError
+from cofine.io import parse_json
 from cofine.webhelp.page import PAGE
 from cofine.webhelp.state import WebHelper
 
@@ -91,11 +91,42 @@ def bind_socket(host: str, port: int, allow_remote: bool = False) -> socket.sock
     return sock
 
 
-class TokenGate:
-    """ASGI middleware: 403 for every HTTP request without the run's token."""
+MAX_BODY = 4096  # bytes of a request body; an answer is ~40 (413 beyond, never buffered)
 
-    def __init__(self, app: Any, token: str):
-        self.app, self.token = app, token
+
+def allowed_hosts(sock: socket.socket, host: str | None = None) -> set[str]:
+    """Host-header names the server answers to: loopback names, the bound address, this machine's names
+    when bound to every address, and the ``--host`` given (defence in depth against DNS rebinding, where
+    a page of another site reaches the server under that site's name; the token stops it already)."""
+    bound = sock.getsockname()[0]
+    names = {"localhost", "127.0.0.1", "::1", bound}
+    if bound in ("0.0.0.0", "::"):
+        names |= {socket.gethostname(), socket.getfqdn()}
+    if host:
+        names.add(host)
+    return {n.lower().strip("[]") for n in names}
+
+
+def _host_of(header: str) -> str:
+    """The name of a Host header without its port: "127.0.0.1:8765" -> "127.0.0.1", "[::1]:80" -> "::1"."""
+    header = header.strip().lower()
+    if header.startswith("["):
+        return header[1:].split("]", 1)[0]
+    return header.rsplit(":", 1)[0] if header.count(":") == 1 else header
+
+
+class TokenGate:
+    """ASGI middleware: 403 for every HTTP request without the run's token, or (``hosts`` given) whose
+    Host header names another host."""
+
+    def __init__(self, app: Any, token: str, hosts: set[str] | None = None):
+        self.app, self.token, self.hosts = app, token, hosts
+
+    def _host_ok(self, scope: dict) -> bool:
+        if self.hosts is None:
+            return True
+        host = next((v.decode("latin-1") for k, v in scope.get("headers", []) if k == b"host"), "")
+        return _host_of(host) in self.hosts
 
     def _ok(self, scope: dict) -> bool:
         from urllib.parse import parse_qs
@@ -107,6 +138,11 @@ class TokenGate:
         return secrets.compare_digest(given.encode(), self.token.encode())
 
     async def __call__(self, scope: dict, receive: Any, send: Any) -> None:
+        if scope["type"] == "http" and not self._host_ok(scope):
+            response = PlainTextResponse("403 forbidden: unknown Host header; open the URL that `cofine plan "
+                                         "--web` printed\n", status_code=403, headers=HEADERS)
+            await response(scope, receive, send)
+            return
         if scope["type"] == "http" and not self._ok(scope):
             response = PlainTextResponse(
                 "403 forbidden: this page needs the token of the URL that `cofine plan --web` printed\n",
@@ -118,8 +154,39 @@ class TokenGate:
         await self.app(scope, receive, send)
 
 
-def make_app(helper: WebHelper, token: str) -> TokenGate:
-    """The Starlette app (page, state, frame, answer) behind the token gate."""
+async def _read_answer(request: Request) -> tuple[int, int | None] | tuple[None, Response]:
+    """(question, action) of an answer body, or (None, a 400/413 response saying why). The body is read
+    up to MAX_BODY bytes and parsed with cofine's JSON limits (no NaN, 1e999, deep nesting, a key twice);
+    both fields must be JSON integers (not true, 2.9 or "3"), the action may be null."""
+    usage = 'send {"question": ID, "action": an option index or null}'
+
+    def bad(reason: str, status: int = 400) -> tuple[None, Response]:
+        return None, JSONResponse({"accepted": False, "reason": reason}, status, headers=HEADERS)
+
+    declared = request.headers.get("content-length", "")
+    if declared.isdigit() and int(declared) > MAX_BODY:
+        return bad(f"the body is over {MAX_BODY} bytes; {usage}", 413)
+    raw = b""
+    async for chunk in request.stream():
+        raw += chunk
+        if len(raw) > MAX_BODY:
+            return bad(f"the body is over {MAX_BODY} bytes; {usage}", 413)
+    try:
+        body = parse_json(raw.decode("utf-8"), "the body", usage, jsonl=True)
+    except (CofineError, UnicodeDecodeError) as e:
+        return bad(str(e) if isinstance(e, CofineError) else f"the body is not UTF-8; {usage}")
+    if not isinstance(body, dict) or "question" not in body or "action" not in body:
+        return bad(usage)
+    qid, action = body["question"], body["action"]
+    if isinstance(qid, bool) or not isinstance(qid, int):
+        return bad(f"question must be an integer, got {qid!r}; {usage}")
+    if action is not None and (isinstance(action, bool) or not isinstance(action, int)):
+        return bad(f"action must be an integer option index or null, got {action!r}; {usage}")
+    return qid, action
+
+
+def make_app(helper: WebHelper, token: str, hosts: set[str] | None = None) -> TokenGate:
+    """The Starlette app (page, state, frame, answer) behind the token gate (and the Host allow-list)."""
 
     async def page(request: Request) -> Response:
         return HTMLResponse(PAGE, headers={**HEADERS, "Content-Security-Policy": CSP})
@@ -134,16 +201,9 @@ def make_app(helper: WebHelper, token: str) -> TokenGate:
         return Response(png, media_type="image/png", headers=HEADERS)
 
     async def answer(request: Request) -> Response:
-        try:
-            body = json.loads(await request.body())
-            qid, action = int(body["question"]), body["action"]
-            action = None if action is None else int(action)
-        except (ValueError, KeyError, TypeError):
-            return JSONResponse(
-                {"accepted": False, "reason": 'send {"question": ID, "action": an option index or null}'},
-                400,
-                headers=HEADERS,
-            )
+        qid, action = await _read_answer(request)
+        if qid is None:
+            return action  # the 400/413 response
         ok, reason = helper.answer(qid, action)
         return JSONResponse({"accepted": ok, "reason": reason}, 200 if ok else 409, headers=HEADERS)
 
@@ -153,19 +213,19 @@ def make_app(helper: WebHelper, token: str) -> TokenGate:
         Route("/api/frame/{qid:int}", frame),
         Route("/api/answer", answer, methods=["POST"]),
     ]
-    return TokenGate(Starlette(routes=routes), token)
+    return TokenGate(Starlette(routes=routes), token, hosts)
 
 
 class WebServer:
     """uvicorn serving :func:`make_app` on an already bound socket, in a daemon thread."""
 
-    def __init__(self, helper: WebHelper, sock: socket.socket, token: str | None = None):
+    def __init__(self, helper: WebHelper, sock: socket.socket, token: str | None = None, host: str | None = None):
         import uvicorn
 
         self.token = token or secrets.token_urlsafe(24)
         self.sock = sock
         config = uvicorn.Config(
-            make_app(helper, self.token),
+            make_app(helper, self.token, allowed_hosts(sock, host)),
             log_config=None,
             log_level="warning",
             access_log=False,

@@ -89,7 +89,7 @@ class HelpSession:
         if self.web_helper is not None and self._sock is not None:
             from cofine.webhelp.server import WebServer
 
-            self.server = WebServer(self.web_helper, self._sock).start()
+            self.server = WebServer(self.web_helper, self._sock, host=self.host).start()
             print(f"open this page to help the robot (Ctrl-C stops):\n    {self.server.url}", flush=True)
 
     @property
