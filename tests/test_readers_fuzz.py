@@ -302,7 +302,8 @@ def _episodes_text() -> str:
 def _log_text() -> str:
     from cofine.planner.interventions import KIND_EPISODE
 
-    return json.dumps({"kind": KIND_EPISODE, "run": "r", "scenario": "s", "n_steps": 3, "outcome": "success"}) + "\n"
+    return json.dumps({"kind": KIND_EPISODE, "run": "r", "scenario": "s", "n_steps": 3, "outcome": "success",
+                       "success": True, "n_help_requests": 1, "n_helped": 1}) + "\n"
 
 
 def _read_log(p):

@@ -279,14 +279,18 @@ def test_socket_faults(capsys):
     assert not is_loopback("0.0.0.0") and not is_loopback("192.168.1.2") and not is_loopback("example.org")
 
 
+EPISODE_LINE = {"kind": "cofine-episode", "run": "r", "outcome": "success", "success": True, "n_steps": 1,
+                "n_help_requests": 0, "n_helped": 0}  # every field the reader checks
+
+
 def test_log_lines_are_whole_and_an_existing_log_is_checked(tmp_path):
     path = tmp_path / "log.jsonl"
     with InterventionLog(path) as log:
         for i in range(3):
-            log.append({"kind": "cofine-episode", "run": "r", "i": i})
+            log.append({**EPISODE_LINE, "i": i})
     assert [json.loads(x)["i"] for x in path.read_text().splitlines()] == [0, 1, 2]
     with InterventionLog(path) as log:  # appends
-        log.append({"kind": "cofine-episode", "run": "r", "i": 3})
+        log.append({**EPISODE_LINE, "i": 3})
     assert len(path.read_text().splitlines()) == 4
     with path.open("ab") as f:
         f.write(b'{"kind": "cofine-ep')  # a line torn by a crash

@@ -192,6 +192,60 @@ class LoggingHelper:
 _LOG_FIX = "give an interventions log written by `cofine plan` (this one is not, or is damaged)"
 
 
+def _int(v: object) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _count(v: object) -> bool:
+    return _int(v) and v >= 0  # type: ignore[operator]
+
+
+def _opt(check):  # null or ``check``
+    return lambda v: v is None or check(v)
+
+
+# each line kind's fields that summarize_log reads: (check, what it must be); all required
+_ANSWER_FIELDS = {
+    "run": (lambda v: isinstance(v, str) and v != "", "a non-empty string"),
+    "outcome": (lambda v: v in ("chose", "halted", "abandoned"), "chose, halted or abandoned"),
+    "choice": (_opt(_count), "an option index or null"),
+    "in_set": (_opt(lambda v: isinstance(v, bool)), "true, false or null"),
+    "expert_action": (_opt(_count), "an option index or null"),
+    "response_s": (_opt(lambda v: (_int(v) or isinstance(v, float)) and v >= 0), "seconds >= 0 or null"),
+    "prediction_set": (lambda v: isinstance(v, list) and all(_count(a) for a in v), "a list of option indices"),
+}
+_EPISODE_FIELDS = {
+    "run": _ANSWER_FIELDS["run"],
+    "outcome": (lambda v: isinstance(v, str), "a string"),
+    "success": (lambda v: isinstance(v, bool), "true or false"),
+    "n_steps": (_count, "a count >= 0"),
+    "n_help_requests": (_count, "a count >= 0"),
+}
+
+
+def check_log_line(rec: dict, where: str) -> dict:
+    """Every field of one log line that the summary reads, with its type and range (a swapped type or a
+    negative count gave a "help rate" of -500 %); a CofineError names ``where`` and the field."""
+    fields = _ANSWER_FIELDS if rec["kind"] == KIND_ANSWER else _EPISODE_FIELDS
+    for key, (ok, says) in fields.items():
+        if key not in rec:
+            raise CofineError(f"{where}: a {rec['kind']} line lacks '{key}'; {_LOG_FIX}")
+        if not ok(rec[key]):
+            raise CofineError(f"{where}: '{key}' must be {says}, got {rec[key]!r}; {_LOG_FIX}")
+    if rec["kind"] == KIND_ANSWER:
+        if (rec["outcome"] == "chose") != (rec["choice"] is not None) or (rec["choice"] is None) != (
+            rec["in_set"] is None
+        ):
+            raise CofineError(f"{where}: outcome {rec['outcome']!r}, choice {rec['choice']!r} and in_set "
+                              f"{rec['in_set']!r} disagree (a choice exactly when chosen); {_LOG_FIX}")
+    else:
+        helped = rec.get("n_helped", 0)  # not read by the summary, but checked where present
+        if not _count(helped) or helped > rec["n_help_requests"] or rec["n_help_requests"] > rec["n_steps"]:
+            raise CofineError(f"{where}: n_helped {helped!r} <= n_help_requests {rec['n_help_requests']} <= "
+                              f"n_steps {rec['n_steps']} does not hold; {_LOG_FIX}")
+    return rec
+
+
 def read_log(path: str | Path) -> list[dict]:
     """The lines of an interventions log; a torn last line (a crash mid-write) is dropped."""
     path = Path(path)
@@ -212,7 +266,7 @@ def read_log(path: str | Path) -> list[dict]:
             raise CofineError(f"{path}:{i} is not valid JSON; {_LOG_FIX}") from None
         if not isinstance(rec, dict) or rec.get("kind") not in (KIND_ANSWER, KIND_EPISODE):
             raise CofineError(f"{path}:{i} is not an interventions log line; is {path} a cofine log?")
-        out.append(rec)
+        out.append(check_log_line(rec, f"{path}:{i}"))
     return out
 
 
