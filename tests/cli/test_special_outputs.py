@@ -73,3 +73,20 @@ def test_open_regular_refuses_fifo_link_and_device(tmp_path, alarm):
     with pytest.raises(CofineError, match="character device"):
         open_regular("/dev/null", os.O_WRONLY | os.O_APPEND, "log", "choose another")
     assert (tmp_path / "victim").read_text() == "precious\n"
+
+
+def test_a_symlinked_score_resume_folder_is_refused(tmp_path, capsys):
+    (tmp_path / "planted").mkdir()
+    (tmp_path / ".s.jsonl.partial").symlink_to(tmp_path / "planted")
+    data = tmp_path / "d.jsonl"
+    data.write_text("")
+    msg = _one_error(capsys, ["score", str(data), "--model", "tiny", "--out", str(tmp_path / "s.jsonl")])
+    assert "is empty" in msg or "no scenarios" in msg  # the dataset is checked first; now a real one:
+    from cofine.envs.registry import env_id
+
+    rec = {"schema": 1, "id": "babyai-val-00000", "distribution": "babyai", "split": "val", "family": "GoTo",
+           "mission": "go to the red ball", "env_id": env_id("babyai", "GoTo"), "seed": 7, "horizon": 1,
+           "actions": [2], "action_names": ["go forward"], "steps": [{"percepts": [["wall", -1, 0]], "carrying": None}]}  # fmt: skip
+    data.write_text(json.dumps(rec) + "\n")
+    msg = _one_error(capsys, ["score", str(data), "--model", "tiny", "--out", str(tmp_path / "s.jsonl")])
+    assert "symbolic link" in msg and list((tmp_path / "planted").iterdir()) == []

@@ -75,9 +75,12 @@ def run(args: argparse.Namespace) -> int:
     records = read_dataset(args.dataset, read_digest) if episodes is None else None
     lock_output(out)  # one writer of --out and of its resume cache (rank 0 only under a launcher)
     check_output_file(out, "--out", args.overwrite)  # again, locked: a writer may have finished it meanwhile
+    resume_dir = out.parent / f".{out.name}.partial"
+    if resume_dir.is_symlink():  # whoever can write the folder could feed us their cached scores through it
+        raise CofineError(f"resume folder {resume_dir} is a symbolic link, which cofine does not follow; "
+                          "remove it and run again")
     shard = Shard.from_env()
     loaded = load_model(args.model, args.adapter, args.device or device_for(shard), args.dtype)
-    resume_dir = out.parent / f".{out.name}.partial"
     scorer = Scorer(
         loaded,
         batch_size=args.batch_size,
