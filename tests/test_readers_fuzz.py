@@ -482,3 +482,9 @@ def test_experiment_folder_whose_config_is_not_a_mapping(config, tmp_path, capsy
     out.mkdir()
     (out / "experiment.json").write_text('{"kind": "cofine-experiment", "config": ' + config + "}")
     assert "holds no config mapping" in _cli(capsys, "experiment", "smoke", "--out", str(out))
+
+
+def test_plan_progress_file_that_is_not_utf8(tmp_path):
+    p = tmp_path / "p.jsonl"
+    p.write_bytes(_progress_text().encode() + b"\xff\xfe\n")
+    expect_error(_read_progress, p, "not UTF-8")

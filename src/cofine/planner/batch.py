@@ -39,7 +39,11 @@ def episode_from_dict(d: dict) -> Episode:
 
 def _load_partial(path: Path, run_key: dict) -> list[dict]:
     """Episodes already finished by an earlier run with the same ``run_key``; drops a torn last line."""
-    lines = path.read_text(encoding="utf-8").splitlines()
+    try:
+        lines = path.read_text(encoding="utf-8").splitlines()
+    except UnicodeDecodeError:
+        raise CofineError(f"{path} is not UTF-8 text, so not a cofine plan progress file; delete it or pass "
+                          "--overwrite") from None
     good: list[dict] = []
     for lineno, line in enumerate(lines, 1):
         try:
