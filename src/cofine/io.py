@@ -477,6 +477,13 @@ def sha256_file(path: str | Path) -> str:
     return h.hexdigest()
 
 
+def cache_root() -> Path:
+    """cofine's cache folder (the converted embedded model, TextWorld games): ``$COFINE_CACHE`` if set,
+    else ``~/.cache/cofine``."""
+    env = os.environ.get("COFINE_CACHE")
+    return Path(env).expanduser() if env else Path.home() / ".cache" / "cofine"
+
+
 def versions() -> dict[str, str]:
     """Versions of Python, the platform and the libraries a result depends on."""
     from importlib import metadata

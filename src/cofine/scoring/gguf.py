@@ -21,13 +21,9 @@ from pathlib import Path
 
 import torch
 
+from cofine.io import cache_root
+
 CACHE_MARKER = "cofine_cache.json"
-
-
-def cache_root() -> Path:
-    """``$COFINE_CACHE`` if set, else ``~/.cache/cofine``."""
-    env = os.environ.get("COFINE_CACHE")
-    return Path(env).expanduser() if env else Path.home() / ".cache" / "cofine"
 
 
 def embedded_name_sha() -> tuple[str, str]:

@@ -104,7 +104,7 @@ def game_spec(challenge: str, split: str, seed: int) -> GameSpec:
 
 
 def cache_dir() -> Path:
-    from cofine.scoring.gguf import cache_root
+    from cofine.io import cache_root
 
     return cache_root() / "textworld"
 
