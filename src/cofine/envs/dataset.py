@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import multiprocessing as mp
+import multiprocessing.pool
 import os
 import signal
 import sys
@@ -180,16 +181,17 @@ def _sigint_held() -> Iterator[None]:
         handler(signal.SIGINT, None)
 
 
-def _run_pool(jobs: list, workers: int, records: list[dict], rejections: Counter, bar: tqdm) -> None:
-    """Solve ``jobs`` on ``workers`` processes. The workers ignore SIGINT, so one Ctrl-C raises
-    KeyboardInterrupt in the parent only, which terminates the pool at once (no worker tracebacks, no
-    worker dying while it holds the pool's queue lock, which is what made ``terminate`` hang); one that
-    comes while the workers are forked is raised once they are (:func:`_sigint_held`)."""
+@contextlib.contextmanager
+def stoppable_pool(workers: int) -> Iterator[mp.pool.Pool]:
+    """A process pool that one Ctrl-C stops at once. The workers ignore SIGINT, so the KeyboardInterrupt
+    is raised in the parent only, which terminates the pool (no worker tracebacks, no worker dying while
+    it holds the pool's queue lock, which is what made ``terminate`` hang); one that comes while the
+    workers are forked is raised once they are (:func:`_sigint_held`)."""
     pool = None
     try:
         with _sigint_held():
             pool = _context().Pool(workers, initializer=_ignore_sigint)
-        _consume(pool.imap(_solve, jobs, chunksize=4), records, rejections, bar)
+        yield pool
         pool.close()
     except BaseException:
         if pool is not None:
@@ -198,6 +200,12 @@ def _run_pool(jobs: list, workers: int, records: list[dict], rejections: Counter
     finally:
         if pool is not None:
             pool.join()
+
+
+def _run_pool(jobs: list, workers: int, records: list[dict], rejections: Counter, bar: tqdm) -> None:
+    """Solve ``jobs`` on ``workers`` processes (:func:`stoppable_pool`)."""
+    with stoppable_pool(workers) as pool:
+        _consume(pool.imap(_solve, jobs, chunksize=4), records, rejections, bar)
 
 
 def _context():

@@ -87,23 +87,12 @@ def cached_games(split: str, n: int, seed: int = 0, challenges: Sequence[str] | 
 
 def _pool(jobs: list, workers: int, results: list, bar) -> None:
     """The jobs on ``workers`` processes; a Ctrl-C reaches the parent only (as the BabyAI generator)."""
-    from cofine.envs.dataset import _context, _ignore_sigint, _sigint_held
+    from cofine.envs.dataset import stoppable_pool
 
-    pool = None
-    try:
-        with _sigint_held():
-            pool = _context().Pool(min(workers, len(jobs)), initializer=_ignore_sigint)
+    with stoppable_pool(min(workers, len(jobs))) as pool:
         for r in pool.imap_unordered(_job, jobs):
             results.append(r)
             bar.update(1)
-        pool.close()
-    except BaseException:
-        if pool is not None:
-            pool.terminate()
-        raise
-    finally:
-        if pool is not None:
-            pool.join()
 
 
 def summarize(stats: list[dict], lines: list[dict]) -> dict:
