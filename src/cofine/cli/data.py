@@ -6,6 +6,7 @@ import argparse
 import statistics
 import time
 from collections import defaultdict
+from pathlib import Path
 
 from cofine.errors import CofineError
 
@@ -53,25 +54,14 @@ def run_generate(args: argparse.Namespace) -> int:
     from cofine.envs.dataset import DEFAULT_SIZES, check_families, generate_dataset, seed_base
     from cofine.envs.dataset_file import META_KIND, meta_path
     from cofine.envs.objects import check_distribution
-    from cofine.io import atomic_files, check_output_file, dump_jsonl, sha256_file, to_json, versions
-    from cofine.locks import lock_output
+    from cofine.io import atomic_files, dump_jsonl, sha256_file, to_json, versions
 
     if args.distribution == "textworld":
         return run_generate_textworld(args)
     dist = check_distribution(args.distribution)
-    if args.split not in DEFAULT_SIZES[dist]:
-        raise CofineError(f"unknown split {args.split!r}; choose one of train, cal, val")
-    n = _int(args.n, "--n", "100")
-    n = DEFAULT_SIZES[dist][args.split] if n is None else n
-    if n <= 0:
-        raise CofineError(f"--n must be a positive number of scenarios, got {n}; pass e.g. --n 100")
+    n = _split_size(args, DEFAULT_SIZES[dist], "scenarios")
     families = check_families(args.families.split(",") if args.families is not None else None)
-    seed = _int(args.seed, "--seed", "0")
-    workers = _int(args.workers, "--workers", "2")
-    cap = _int(args.horizon_cap, "--horizon-cap", "64")
-    out = check_output_file(args.out, "--out", args.overwrite)
-    lock_output(out)
-    check_output_file(out, "--out", args.overwrite)  # again, locked: a writer may have finished it meanwhile
+    seed, workers, cap, out = _generation_args(args)
 
     t0 = time.perf_counter()
     records, stats = generate_dataset(
@@ -121,25 +111,39 @@ def run_generate(args: argparse.Namespace) -> int:
     return 0
 
 
-def run_generate_textworld(args: argparse.Namespace) -> int:
+def _split_size(args: argparse.Namespace, sizes: dict, unit: str) -> int:
+    """--split checked against ``sizes`` (split -> default size) and --n, defaulting to the split's size."""
+    if args.split not in sizes:
+        raise CofineError(f"unknown split {args.split!r}; choose one of {', '.join(sizes)}")
+    n = _int(args.n, "--n", "100")
+    n = sizes[args.split] if n is None else n
+    if n <= 0:
+        raise CofineError(f"--n must be a positive number of {unit}, got {n}; pass e.g. --n 100")
+    return n
+
+
+def _generation_args(args: argparse.Namespace) -> tuple[int, int, int, Path]:
+    """--seed, --workers, --horizon-cap, and --out checked, locked and checked again under the lock (a
+    writer may have finished it meanwhile)."""
     from cofine.io import check_output_file
     from cofine.locks import lock_output
-    from cofine.textworld.games import check_challenges
-    from cofine.textworld.generate import DEFAULT_SIZES, SPLITS, generate_textworld, write_textworld_episodes
 
-    if args.split not in SPLITS:
-        raise CofineError(f"unknown split {args.split!r}; choose one of {', '.join(SPLITS)}")
-    n = _int(args.n, "--n", "100")
-    n = DEFAULT_SIZES[args.split] if n is None else n
-    if n <= 0:
-        raise CofineError(f"--n must be a positive number of games, got {n}; pass e.g. --n 100")
-    challenges = check_challenges(args.families.split(",") if args.families is not None else None)
     seed = _int(args.seed, "--seed", "0")
     workers = _int(args.workers, "--workers", "2")
     cap = _int(args.horizon_cap, "--horizon-cap", "64")
     out = check_output_file(args.out, "--out", args.overwrite)
     lock_output(out)
     check_output_file(out, "--out", args.overwrite)
+    return seed, workers, cap, out
+
+
+def run_generate_textworld(args: argparse.Namespace) -> int:
+    from cofine.textworld.games import check_challenges
+    from cofine.textworld.generate import DEFAULT_SIZES, SPLITS, generate_textworld, write_textworld_episodes
+
+    n = _split_size(args, {s: DEFAULT_SIZES[s] for s in SPLITS}, "games")
+    challenges = check_challenges(args.families.split(",") if args.families is not None else None)
+    seed, workers, cap, out = _generation_args(args)
     t0 = time.perf_counter()
     lines, stats = generate_textworld(args.split, n, seed=seed, challenges=challenges, workers=workers,
                                       horizon_cap=cap, progress=not args.no_progress)
