@@ -42,6 +42,24 @@ def test_score_writes_a_valid_scores_file(dataset, tmp_path, tiny):
     assert not (tmp_path / ".scores.jsonl.partial").exists()  # resume cache removed after success
 
 
+def test_score_with_shared_prefixes_matches_the_plain_path_and_runs_fewer_tokens(dataset, tmp_path, tiny, monkeypatch):
+    import cofine.scoring.scorer as scorer_mod
+
+    path, records = dataset
+    calls = []
+    real = scorer_mod.shared_option_logits
+    monkeypatch.setattr(scorer_mod, "shared_option_logits", lambda *a, **k: calls.append(a[3]) or real(*a, **k))
+    out = tmp_path / "shared.jsonl"
+    args = ["score", str(path), "--out", str(out), "--model", "tiny:0", "--dtype", "fp32", "--no-progress"]
+    assert main([*args, "--share-prefix"]) == 0
+    assert calls and min(calls) > 0  # batches ran their shared first tokens once
+    header, recs = read_scores(out)
+    check_against_dataset(header, recs, records, out, path)
+    want = Scorer(tiny, progress=False).score_dataset(records, "paper")
+    for rec, w in zip(recs, want, strict=True):
+        np.testing.assert_allclose(np.asarray(rec["probs"]), w, atol=1e-5)
+
+
 def test_scores_header_and_rows_name_the_dataset_as_labelled(dataset, tiny):
     from cofine.io import sha256_file
     from cofine.scoring import score_rows, scores_header

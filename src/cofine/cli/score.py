@@ -53,6 +53,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--dtype", default="auto", choices=["auto", "bf16", "fp32", "fp16"], help="weight dtype")
     p.add_argument("--cache", default=None, metavar="DIR", help="keep scores of prompts here and reuse them")
     p.add_argument("--compile", action="store_true", help="torch.compile the scorer (faster on long runs)")
+    p.add_argument("--share-prefix", action="store_true",
+                   help="run a batch's shared first tokens once (fewer tokens; equal up to fp32 rounding)")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     p.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
     p.set_defaults(func=run)
@@ -115,6 +117,7 @@ def _score(args: argparse.Namespace, out: Path, resume_dir: Path, episodes: bool
         cache_dir=args.cache or str(resume_dir),
         shard=shard,
         compile=args.compile,
+        share_prefix=args.share_prefix,
     )
     read_digest = hashlib.sha256()  # of the bytes scored, whatever the file holds later
     if episodes:

@@ -37,6 +37,9 @@ class DataSection:
     # M_cal scenarios used for δ *inside* fine-tuning (Alg. 2 lines 2, 5): the first n of M_cal (families
     # interleaved); null = all of M_cal (the paper). Tables always calibrate on all of M_cal.
     n_cal_train: int | None = None
+    # babyai: whose actions the scenarios follow and label: "bot" (minigrid's BabyAIBot, the paper's
+    # expert) or "optimal" (the exact shortest-plan expert, cofine.envs.optimal); both record O(t)
+    expert: str = "bot"
 
 
 @dataclass
@@ -105,6 +108,9 @@ class ExperimentConfig:
     model: str | None = None  # None/"embedded" = Gemma 3 270M; "tiny"; a Hugging Face id or a local path
     fallback_model: str | None = None  # used when ``model`` is neither a local path nor in the HF cache
     dtype: str | None = None
+    # every forward (pre-trained scoring, the frozen prefix, δ, fine-tuned scoring) runs a batch's shared
+    # first tokens once (cofine.scoring.shared): fewer tokens, equal to the plain path up to fp32 rounding
+    share_prefix: bool = False
     style: str = "paper"
     data: DataSection = field(default_factory=DataSection)
     methods: MethodsSection = field(default_factory=MethodsSection)
@@ -177,6 +183,15 @@ def _validate(cfg: ExperimentConfig) -> ExperimentConfig:
         raise CofineError(f"style {cfg.style!r} is not a prompt style; choose one of {', '.join(prompt_styles())}")
     if d.distribution not in DATA_DISTRIBUTIONS:
         raise CofineError(f"data.distribution {d.distribution!r} is not one of {', '.join(DATA_DISTRIBUTIONS)}")
+    from cofine.envs.dataset import check_expert
+
+    try:
+        check_expert(d.expert)
+    except CofineError as err:
+        raise CofineError(f"data.expert: {err}") from None
+    if d.expert != "bot" and d.distribution == "textworld":
+        raise CofineError("data.expert applies to babyai only (a TextWorld game's walkthrough is its expert); "
+                          "remove data.expert or set data.distribution: babyai")
     if d.families is not None:
         if d.distribution == "textworld":
             from cofine.textworld.games import check_challenges as check_families

@@ -96,3 +96,14 @@ textworld:
       365 Gemma tokens per step on average (cooking 377, simple 430, treasure 181; 28 steps of 6
       validation games) against ~185 for a focus prompt; tw-make + compile 6.5 s (treasure hunter) to
       13-27 s (cooking, simple) per game on one core, replaying a cached game ~0.3 s
+# share_prefix: true (a batch's shared first tokens run once): the factors on the rows' prompt costs
+share_prefix:
+  prompt_scale: 0.77
+  prompt_top_scale: 0.9
+  provenance:
+    cpu: AMD EPYC (family 23), 2 cores, AVX2 without AVX-512; fp32, shared with other jobs
+    date: "2026-12-18"
+    measured: >-
+      bench/bench_scoring.py, 49 focus prompts of 5 val scenarios: the frozen layers 1.30-1.32x faster
+      with shared prefixes in three runs, the top layers over cached states 1.01-1.20x, whole-model
+      scoring 1.07-1.27x; 15-24 % fewer tokens run (docs/results/bench-scoring-fp32.md)

@@ -30,6 +30,7 @@ RESERVED_TRAIN_KEYS = {
     "model.name": "model",
     "model.dtype": "dtype",
     "model.device": "runtime.device",
+    "model.share_prefix": "share_prefix",
     "data.train": "data.n_train",
     "data.cal": "data.n_cal",
     "data.style": "style",
@@ -82,6 +83,8 @@ def train_overrides(spec: dict, data_dir: Path, runtime: dict) -> list[str]:
         "threads": runtime.get("threads"),
         "prefix_cache": str(data_dir.parent / PREFIX_DIR),
     }
+    if spec.get("share_prefix"):
+        own["model.share_prefix"] = True
     if spec.get("init"):  # fork from this seed's warm start (warm_start.enabled)
         own["init_adapter"] = str(data_dir.parent / spec["init"])
     if spec["lambda"] is not None:
@@ -137,7 +140,8 @@ class RealStages:
                                           horizon_cap=s["horizon_cap"], progress=False)
             return sum(len(line["steps"]) for line in lines) / len(lines)
         records, _ = generate_dataset(s["distribution"], s["split"], min(s["n"], PLAN_SAMPLE), seed=s["seed"],
-                                      families=s["families"], workers=1, horizon_cap=s["horizon_cap"], progress=False)
+                                      families=s["families"], workers=1, horizon_cap=s["horizon_cap"], progress=False,
+                                      expert=s.get("expert", "bot"))
         return sum(len(r["actions"]) for r in records) / len(records)
 
     def train_examples(self, spec: dict, out: Path, steps: float) -> tuple[int, int]:
@@ -202,6 +206,7 @@ class RealStages:
             workers=self.runtime["workers"],
             horizon_cap=s["horizon_cap"],
             progress=self.runtime["progress"],
+            expert=s.get("expert", "bot"),
         )
         write_jsonl(path, records)
         return {"path": str(path.relative_to(out)), "n": len(records), "stats": stats}
@@ -233,6 +238,7 @@ class RealStages:
             progress=self.runtime["progress"],
             prefix_split=split,
             prefix_dir=str(out / PREFIX_DIR) if split else None,
+            share_prefix=bool(s.get("share_prefix")),
         )
         done = {}
         for split in s["splits"]:
@@ -264,7 +270,7 @@ class RealStages:
         episodes = split_episodes(out / "data" / f"{s['prefix_of']}.jsonl", s["style"])
         prompts = [step.prompt for e in episodes for step in e.steps]
         seqs = encode_prompts(loaded.tokenizer, prompts, loaded.answer_prefix)
-        prefix_rows(loaded, seqs, split, out / PREFIX_DIR, self.runtime["batch_size"])
+        prefix_rows(loaded, seqs, split, out / PREFIX_DIR, self.runtime["batch_size"], bool(s.get("share_prefix")))
         return {"prompts": len(seqs), "split": split, "cache": PREFIX_DIR}
 
     def _prefix_split(self, loaded) -> int:

@@ -152,14 +152,19 @@ def _data_spec(cfg: ExperimentConfig, split: str) -> dict[str, Any]:
     if d.distribution == "textworld":  # its own ood split: the same challenges with larger games
         return {"distribution": "textworld", "split": split, "n": n, "seed": d.seed, "families": d.families,
                 "horizon_cap": d.horizon_cap}
-    return {"distribution": "minicity" if split == "ood" else "babyai", "split": "val" if split == "ood" else split,
+    spec = {"distribution": "minicity" if split == "ood" else "babyai", "split": "val" if split == "ood" else split,
             "n": n, "seed": d.seed, "families": d.families, "horizon_cap": d.horizon_cap}
+    if d.expert != "bot":  # only then: the bot's specs (and so its done-markers) stay as they were
+        spec["expert"] = d.expert
+    return spec
 
 
 def plan_subruns(cfg: ExperimentConfig, model: str | None) -> list[SubRun]:
     """All sub-runs in dependency order; ``model`` is the resolved base model to load."""
     splits = scored_splits(cfg)
     base = {"model": model, "dtype": cfg.dtype, "style": cfg.style}
+    if cfg.share_prefix:  # only then, as data.expert above
+        base["share_prefix"] = True
     subs = [SubRun("data", s, _data_spec(cfg, s)) for s in DATA_SPLITS if _data_spec(cfg, s)["n"] > 0]
     cal = "cal"
     if cfg.data.n_cal_train is not None and cfg.data.n_cal_train < cfg.data.n_cal:
@@ -231,6 +236,14 @@ def textworld_costs(path: Path = COSTS_FILE) -> dict[str, float]:
     return {k: float(tw.get(k, d)) for k, d in (("prompt_scale", 2.0), ("game", 12.0), ("cached_game", 0.4))}
 
 
+def share_prefix_costs(path: Path = COSTS_FILE) -> dict[str, float]:
+    """The factors of ``costs.yaml``'s ``share_prefix`` block on the ``prompt`` and ``prompt_top`` costs."""
+    from cofine.config import read_yaml_mapping
+
+    sp = read_yaml_mapping(path, "src/cofine/experiments/costs.yaml").get("share_prefix") or {}
+    return {unit: float(sp.get(f"{unit}_scale", 1.0)) for unit in ("prompt", "prompt_top")}
+
+
 def a_priori_seconds(subrun: SubRun, cfg: ExperimentConfig, costs: dict[str, float], steps: dict[str, float],
                      train_examples: Callable[[dict], tuple[int, int]]) -> float:
     """A rough cost of one sub-run from :data:`A_PRIORI_COSTS` and ``steps`` (prompts per scenario of each
@@ -246,6 +259,8 @@ def a_priori_seconds(subrun: SubRun, cfg: ExperimentConfig, costs: dict[str, flo
             s = subrun.spec
             cached = cached_games(s["split"], s["n"], s["seed"], s["families"])
             return cached * tw["cached_game"] + (s["n"] - cached) * tw["game"]
+    if cfg.share_prefix:  # fewer tokens run: the measured factors, not the token counts
+        costs = {**costs, **{unit: costs[unit] * f for unit, f in share_prefix_costs().items()}}
     prompt = costs["prompt_top" if top else "prompt"]
     if subrun.kind == "data":
         if "prefix_of" in subrun.spec:
@@ -311,6 +326,8 @@ def plan_lines(subruns: list[SubRun], cfg: ExperimentConfig, stages: Stages, out
         return lines + cluster_lines(subruns, cfg, stages, out, nodes, reused)
     p = cfg.runtime.parallel
     at_once = f", {p} sub-runs at a time" if p > 1 else ""
+    if cfg.share_prefix:
+        at_once += ", prompts scaled by costs.yaml's share_prefix factors"
     lines.append(f"total ~{minutes} min{reused} (a-priori estimate from A_PRIORI_COSTS['{row}']"
                  f"{at_once}; the sweep's own ETA is measured)")
     return lines

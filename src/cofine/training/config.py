@@ -23,6 +23,9 @@ class ModelSection:
     name: str | None = None  # None/"embedded" = Gemma 3 270M; "tiny[:SEED]"; HF id; local path
     dtype: str = "auto"  # auto | bf16 | fp32 (compute dtype; adapter master weights stay fp32)
     device: str | None = None  # None = auto
+    # compute the frozen prefix and δ's scoring with a batch's shared first tokens run once
+    # (cofine.scoring.shared): fewer tokens, equal to the plain path up to fp32 rounding, its own cache keys
+    share_prefix: bool = False
 
 
 @dataclass

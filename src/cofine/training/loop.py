@@ -105,6 +105,7 @@ def calibrate_delta(loaded, episodes: list, cfg: TrainConfig, accel, prefix=None
         prefix_split=split,
         prefix_dir=cfg.prefix_cache,
         prefix_cache=prefix,  # the run's open cache: its chunks are not re-read and re-hashed every δ
+        share_prefix=cfg.model.share_prefix,
     )
     probs = scorer.score_episodes(episodes)  # list of (H_i, K_i)
     loaded.model.train(was_training)
@@ -281,7 +282,7 @@ def _setup(cfg: TrainConfig, run_dir: Path, resume: bool, overwrite: bool, accel
                cal_optimal=cal_optimal)
     if split:
         run.split = split  # h_N of every training pair from the frozen layers 0..N−1, cached
-        run.prefix = open_prefix_cache(loaded, split, cfg.prefix_cache)
+        run.prefix = open_prefix_cache(loaded, split, cfg.prefix_cache, cfg.model.share_prefix)
         pad = loaded.tokenizer.pad_token_id or 0
         run.hidden = run.prefix.rows(
             loaded.model, pairs.input_ids, split, device=loaded.device, batch_size=cfg.conformal.batch_size, pad_id=pad
