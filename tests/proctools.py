@@ -10,10 +10,14 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
+import signal
 import subprocess
+import threading
 import time
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 
 HANG_S = 600.0  # wall-clock guard against a hang: generous, so a starved machine never reaches it
@@ -35,6 +39,33 @@ def children(pid: int) -> list[int]:
         if int(fields[1]) == pid and fields[0] != "Z":
             kids.append(int(stat.parent.name))
     return kids
+
+
+def alive(pid: int) -> bool:
+    """Whether process ``pid`` exists and is not a zombie."""
+    try:
+        return _stat_fields(pid)[0] != "Z"
+    except (OSError, IndexError):
+        return False
+
+
+def descendants(pid: int) -> set[int]:
+    """Every live process below ``pid`` (children, theirs, ...), from /proc."""
+    parent = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = _stat_fields(int(stat.parent.name))
+        except (OSError, IndexError):
+            continue  # gone meanwhile
+        if fields[0] != "Z":
+            parent[int(stat.parent.name)] = int(fields[1])
+    out, todo = set(), [pid]
+    while todo:
+        p = todo.pop()
+        kids = [c for c, pp in parent.items() if pp == p]
+        out.update(kids)
+        todo.extend(kids)
+    return out
 
 
 def group_alive(pgid: int) -> bool:
@@ -112,3 +143,56 @@ class Clock:
             time.sleep(0.02)
         wall = time.monotonic() - self.t0
         return max(0.0, wall - (run_delay(self.proc.pid) - self.delay0))
+
+
+@dataclass
+class Stopped:
+    """What :func:`stop_when_ready` saw: the exit code, all of stderr, the process's own seconds from the
+    signal to its exit (:class:`Clock`), and the processes still alive some seconds after it."""
+
+    rc: int
+    err: str
+    stopped_in: float
+    left: set[int] = field(default_factory=set)
+
+
+def stop_when_ready(cmd: list[str], needle: str, how: str, ready: Callable[[subprocess.Popen], object],
+                    what: str, grace: float = 30.0) -> Stopped:
+    """Start ``cmd`` in its own session (one OpenMP thread), and once a stderr line holds ``needle`` and
+    ``ready(proc)`` holds (``what`` names it in a hang), stop it: ``how`` starting with "SIGTERM" sends
+    SIGTERM to the main process, anything else SIGINT to its process group (a terminal's Ctrl-C).
+
+    ``left`` holds the processes that were below it at the signal, and its own pid while any process of
+    its session remains, that are still alive ``grace`` s after its exit. Whatever is left is killed."""
+    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            env={**os.environ, "OMP_NUM_THREADS": "1"})
+    seen: list[str] = []
+    rest: list[str] = []
+    reader = threading.Thread(target=lambda: rest.extend(proc.stderr), daemon=True)
+    try:
+        for line in proc.stderr:
+            seen.append(line)
+            if needle in line:
+                break
+        else:
+            raise AssertionError(f"{cmd[3:5]} ended before {needle!r}:\n{''.join(seen)}")
+        reader.start()  # the rest of stderr: it ends when every process of the session has closed it
+        wait_until(lambda: ready(proc), what, proc)
+        below = descendants(proc.pid)
+        clock = Clock(proc)
+        if how.startswith("SIGTERM"):
+            proc.send_signal(signal.SIGTERM)
+        else:
+            os.killpg(proc.pid, signal.SIGINT)
+        stopped_in = clock.until_exit(f"{cmd[3:5]} after {how}")
+        rc = proc.wait()
+        deadline = time.monotonic() + grace
+        while (group_alive(proc.pid) or any(alive(p) for p in below)) and time.monotonic() < deadline:
+            time.sleep(0.25)
+        left = {p for p in below if alive(p)} | ({proc.pid} if group_alive(proc.pid) else set())
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)  # what is left, so that stderr ends
+        if reader.is_alive():
+            reader.join(timeout=30)
+    return Stopped(rc, "".join(seen + rest), stopped_in, left)

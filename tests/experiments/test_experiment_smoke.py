@@ -11,7 +11,7 @@ import pytest
 from cofine.cli.main import main
 from cofine.conformal import evaluate_sets
 from cofine.scores_file import as_arrays, read_scores
-from proctools import Clock, children, cmdline, cpu_seconds, group_alive, wait_until
+from proctools import children, cmdline, cpu_seconds, stop_when_ready
 
 pytestmark = pytest.mark.slow
 
@@ -151,54 +151,18 @@ def _workers(pid: int) -> list[int]:
 
 
 def _stop_when(cmd: list[str], needle: str, how: str, wait_for_grandchildren: bool = False) -> str:
-    """Start ``cmd`` in its own session and stop it as ``how`` says once, after a stderr line holds
-    ``needle``, both workers have run 2 s of CPU (or a worker has processes of its own); returns its
-    stderr. It must exit 130, and no process of its session may be left."""
-    import contextlib
-    import os
-    import signal
-    import subprocess
-    import threading
-    import time
-
-    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, start_new_session=True,
-                            env={**os.environ, "OMP_NUM_THREADS": "1"})
-    seen, rest = [], []
-    reader = threading.Thread(target=lambda: rest.extend(proc.stderr), daemon=True)
-    try:
-        for line in proc.stderr:
-            seen.append(line)
-            if needle in line:
-                break
-        else:
-            raise AssertionError(f"the sweep ended before {needle!r}:\n{''.join(seen)}")
-        reader.start()  # the rest of stderr: it ends when every process of the sweep has closed it
-        if wait_for_grandchildren:  # the data sub-run's generation pool is up
-            wait_until(lambda: _grandchildren(proc.pid), "a worker's generation pool starts", proc)
-        else:  # both workers are inside a sub-run (torch imported, tqdm's lock taken), however busy the CPU
-            wait_until(lambda: len(w := _workers(proc.pid)) >= 2 and all(cpu_seconds(p) >= 2 for p in w),
-                       "both workers have run 2 s", proc)  # fmt: skip
-        clock = Clock(proc)
-        if how.startswith("SIGTERM"):
-            proc.send_signal(signal.SIGTERM)
-        else:
-            os.killpg(proc.pid, signal.SIGINT)
-        stopped_in = clock.until_exit(f"the sweep after {how}")
-        rc = proc.wait()
-        for _ in range(40):  # no process of the sweep's session is left (the resource tracker exits last)
-            if not group_alive(proc.pid):
-                break
-            time.sleep(0.25)
-        left = group_alive(proc.pid)
-    finally:
-        with contextlib.suppress(ProcessLookupError):
-            os.killpg(proc.pid, signal.SIGKILL)  # what is left, so that stderr ends
-        if reader.is_alive():
-            reader.join()
-    err = "".join(seen + rest)
-    assert rc == 130 and stopped_in < 30, (rc, stopped_in, err)
-    assert not left, f"processes of the stopped sweep are still running 10 s later:\n{err}"
-    return err
+    """Stop ``cmd`` as ``how`` says once a stderr line holds ``needle`` and both workers have run 2 s of
+    CPU (or a worker has processes of its own); returns its stderr. It must exit 130 within 30 s of its
+    own time, and no process of its session may be left."""
+    if wait_for_grandchildren:  # the data sub-run's generation pool is up
+        ready, what = (lambda proc: _grandchildren(proc.pid)), "a worker's generation pool starts"
+    else:  # both workers are inside a sub-run (torch imported, tqdm's lock taken), however busy the CPU
+        ready = lambda proc: len(w := _workers(proc.pid)) >= 2 and all(cpu_seconds(p) >= 2 for p in w)  # noqa: E731
+        what = "both workers have run 2 s"
+    stopped = stop_when_ready(cmd, needle, how, ready, what)
+    assert stopped.rc == 130 and stopped.stopped_in < 30, (stopped.rc, stopped.stopped_in, stopped.err)
+    assert not stopped.left, f"processes of the stopped sweep are still running 30 s later:\n{stopped.err}"
+    return stopped.err
 
 
 HOW = ["SIGTERM to the main process", "Ctrl-C to the process group"]
@@ -208,7 +172,7 @@ SMALL_SWEEP = ["runtime.parallel=2", "runtime.progress=false", "methods.seeds=[0
 
 @pytest.mark.parametrize("how", HOW)
 def test_stopping_a_parallel_sweep_stops_its_workers_and_the_rerun_reuses_what_finished(tmp_path, how):
-    """Issue 11: `kill PID` or a terminal's Ctrl-C while two workers run sub-runs: exit 130, one
+    """`kill PID` or a terminal's Ctrl-C while two workers run sub-runs: exit 130, one
     'interrupted' line, no traceback (a worker hit while starting up printed one, and so did a race in
     concurrent.futures), no worker left, nothing that the resource tracker calls leaked (tqdm's lock in a
     terminated worker was); the same command again reuses every finished sub-run."""

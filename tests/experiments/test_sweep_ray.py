@@ -4,21 +4,16 @@ left (the Ray it started included)."""
 
 from __future__ import annotations
 
-import contextlib
 import importlib.util
 import json
 import os
-import signal
-import subprocess
 import sys
-import threading
-import time
 from pathlib import Path
 
 import pytest
 
 from cofine.cli.main import main
-from proctools import Clock, cmdline, cpu_seconds, group_alive, wait_until
+from proctools import cmdline, cpu_seconds, descendants, stop_when_ready, wait_until
 
 pytestmark = [pytest.mark.slow, pytest.mark.ray,
               pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="the ray extra is not installed")]
@@ -69,33 +64,6 @@ def ray_processes() -> list[int]:
     return out
 
 
-def descendants(pid: int) -> set[int]:
-    """Every live process below ``pid`` (children, theirs, ...), from /proc."""
-    parent = {}
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            fields = stat.read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        if fields[0] != "Z":
-            parent[int(stat.parent.name)] = int(fields[1])
-    out, todo = set(), [pid]
-    while todo:
-        p = todo.pop()
-        kids = [c for c, pp in parent.items() if pp == p]
-        out.update(kids)
-        todo.extend(kids)
-    return out
-
-
-def alive(pid: int) -> bool:
-    try:
-        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    except OSError:
-        return False
-    return fields[0] != "Z"
-
-
 def test_smoke_on_a_local_ray_gives_the_local_backends_numbers_leaf_by_leaf(tmp_path, capsys):
     import ray
 
@@ -119,41 +87,15 @@ def test_smoke_on_a_local_ray_gives_the_local_backends_numbers_leaf_by_leaf(tmp_
 
 
 def _stop(cmd: list[str], how: str, needle: str = "train ua-l0-s0: started") -> tuple[int, str, set[int]]:
-    """Start ``cmd`` in its own session, stop it as ``how`` says once a stderr line holds ``needle`` and a
-    sub-run is running in a Ray worker; returns (exit code, stderr, the processes below it that were still alive 30 s later)."""
-    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, start_new_session=True,
-                            env={**os.environ, "OMP_NUM_THREADS": "1"})
-    seen, rest = [], []
-    reader = threading.Thread(target=lambda: rest.extend(proc.stderr), daemon=True)
-    try:
-        for line in proc.stderr:
-            seen.append(line)
-            if needle in line:
-                break
-        else:
-            raise AssertionError(f"the sweep ended before {needle!r}:\n{''.join(seen)}")
-        reader.start()
-        wait_until(lambda: any(cmdline(p).startswith("ray::_ray_call") and cpu_seconds(p) > 0.5
-                               for p in descendants(proc.pid)), "a sub-run runs in a Ray worker", proc)
-        below = descendants(proc.pid)  # the Ray it started: GCS, raylet, workers, ...
-        clock = Clock(proc)
-        if how == "SIGTERM":
-            proc.send_signal(signal.SIGTERM)
-        else:
-            os.killpg(proc.pid, signal.SIGINT)
-        stopped_in = clock.until_exit(f"the sweep after {how}")
-        rc = proc.wait()
-        deadline = time.monotonic() + 30
-        while any(alive(p) for p in below) and time.monotonic() < deadline:
-            time.sleep(0.25)
-        left = {p for p in below if alive(p)} | ({proc.pid} if group_alive(proc.pid) else set())
-        assert stopped_in < 60, stopped_in
-    finally:
-        with contextlib.suppress(ProcessLookupError):
-            os.killpg(proc.pid, signal.SIGKILL)
-        if reader.is_alive():
-            reader.join(timeout=30)
-    return rc, "".join(seen + rest), left
+    """Stop ``cmd`` as ``how`` says once a stderr line holds ``needle`` and a sub-run is running in a Ray
+    worker; returns (exit code, stderr, the processes below it still alive 30 s later). It must exit
+    within 60 s of its own time."""
+    def ready(proc) -> bool:
+        return any(cmdline(p).startswith("ray::_ray_call") and cpu_seconds(p) > 0.5 for p in descendants(proc.pid))
+
+    stopped = stop_when_ready(cmd, needle, how, ready, "a sub-run runs in a Ray worker")
+    assert stopped.stopped_in < 60, stopped.stopped_in
+    return stopped.rc, stopped.err, stopped.left
 
 
 def test_stopping_a_ray_sweep_cancels_its_tasks_stops_its_ray_and_the_rerun_reuses(tmp_path):
