@@ -41,6 +41,10 @@ def test_ray_backend_without_ray_is_one_line_before_the_folder_is_claimed(monkey
     err = capsys.readouterr().err
     assert err.startswith("cofine: error: runtime.backend=ray needs the ray package") and err.count("\n") == 1
     assert not out.exists()
+    assert main(["experiment", "smoke", "--out", str(out), "--plan", "runtime.backend=ray"]) == 2  # --plan too
+    err = capsys.readouterr().err
+    assert err.startswith("cofine: error: runtime.backend=ray needs the ray package") and err.count("\n") == 1
+    assert not out.exists()
 
 
 @pytest.mark.parametrize(("raised", "message"), [

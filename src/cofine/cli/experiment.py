@@ -61,6 +61,7 @@ def run(args: argparse.Namespace) -> int:
     cfg = load_experiment_config(args.config, args.overrides)
     out = Path(args.out) if args.out else Path("runs") / "experiments" / cfg.name
     if args.plan:
+        from cofine.experiments.executors import check_runtime
         from cofine.experiments.pipeline import check_out
         from cofine.experiments.stages import RealStages
         from cofine.experiments.sweep import plan_lines
@@ -68,6 +69,7 @@ def run(args: argparse.Namespace) -> int:
         model, note = resolve_model(cfg.model, cfg.fallback_model)
         subs = plan_subruns(cfg, model)
         check_out(cfg, out, model)  # what the run would refuse, --plan refuses too
+        check_runtime(cfg.runtime)
         nodes = None
         if cfg.runtime.backend == "ray":  # the cluster's CPUs and GPUs (this machine's for ray_address null)
             from cofine.experiments.executors import plan_nodes
