@@ -417,9 +417,20 @@ def read_text(path: str | Path, what: str = "file", fix: str = "give a UTF-8 tex
     return _decode(raw, f"{what} {path}", fix)
 
 
+UTF8_BOM = "\ufeff"
+
+
+def _no_bom(text: str, where: str, fix: str) -> None:
+    """A JSON text must not start with a byte-order mark (RFC 8259 §8.1), which some editors write."""
+    if text.startswith(UTF8_BOM):
+        raise CofineError(f"{where} starts with a UTF-8 byte-order mark (BOM, an editor's \"UTF-8 with BOM\"), "
+                          f"which JSON must not hold; save it as plain UTF-8, or {fix}")
+
+
 def read_json_object(path: str | Path, what: str = "JSON file", fix: str = "regenerate it") -> dict:
     """The JSON object in ``path`` (through :func:`read_text`); anything else is a CofineError."""
     text = read_text(path, what, fix)
+    _no_bom(text, f"{what} {path}", fix)
     obj = parse_json(text, f"{what} {path}", fix)
     if not isinstance(obj, dict):
         raise CofineError(f"{what} {path} does not hold a JSON object; {fix}")
@@ -441,6 +452,8 @@ def iter_jsonl(
                 raise CofineError(f"{path}:{lineno} is longer than {MAX_LINE_BYTES >> 20} MiB, the most one line "
                                   f"may hold; {fix}")
             line = _decode(raw, f"{path}:{lineno}", fix)
+            if lineno == 1:
+                _no_bom(line, str(path), fix)
             if not line.strip():
                 continue
             yield lineno, parse_json(line, f"{path}:{lineno}", fix, jsonl=True)

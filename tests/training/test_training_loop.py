@@ -271,3 +271,32 @@ def test_training_refuses_an_episode_with_one_option(tmp_path):
     with pytest.raises(CofineError, match=r"bad.jsonl:2: episode 'x' step 0: 1 option\(s\); a step needs at least 2"):
         train(cfg, tmp_path / "run")
     assert not (tmp_path / "run").exists()
+
+
+def test_the_run_vouches_for_the_bytes_it_trained_on(datasets, tmp_path, monkeypatch):
+    """meta.json and calibration.json hold the sha256 of the M_train and M_cal bytes the run read, not of
+    whatever the files hold later: a writer that replaces M_cal while the model loads cannot make the run
+    vouch for data it never saw (and a --resume then refuses the changed file)."""
+    import hashlib
+    import shutil
+
+    import cofine.training.loop as loop
+
+    data = {k: tmp_path / f"{k}.jsonl" for k in ("train", "cal")}
+    for k, path in data.items():
+        shutil.copy(datasets[k], path)
+    read = {k: hashlib.sha256(path.read_bytes()).hexdigest() for k, path in data.items()}
+    real = loop._load
+
+    def replace_cal_then_load(*a, **k):  # after both inputs were read, before anything uses them
+        data["cal"].write_text("".join(data["cal"].read_text().splitlines(keepends=True)[:2]))
+        return real(*a, **k)
+
+    monkeypatch.setattr(loop, "_load", replace_cal_then_load)
+    run = train(tiny_cfg(data), tmp_path / "run")
+    meta = json.loads((run / "meta.json").read_text())
+    assert (meta["train_sha256"], meta["cal_sha256"]) == (read["train"], read["cal"])
+    assert json.loads((run / "calibration.json").read_text())["dataset_sha256"] == read["cal"]
+    assert hashlib.sha256(data["cal"].read_bytes()).hexdigest() != read["cal"]
+    with pytest.raises(CofineError, match="trained on different inputs .*cal_sha256"):
+        train(tiny_cfg(data), run, resume=True)

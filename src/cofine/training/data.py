@@ -10,9 +10,11 @@ only, so a resumed run sees exactly the batches an uninterrupted one would.
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -39,28 +41,23 @@ def check_records(records: Sequence[dict], source: str) -> None:
                 )
 
 
-def load_records(path: str | Path | None, key: str) -> list[dict]:
-    """Read and check a scenario dataset named by config key ``key`` (data.train / data.cal)."""
+def load_records(path: str | Path | None, key: str, digest: Any = None) -> list[dict]:
+    """Read and check a scenario dataset named by config key ``key`` (data.train / data.cal); ``digest``
+    (a hashlib object) receives the bytes as read."""
     if path is None:
         raise CofineError(f"no {key} dataset given; pass --{key.split('.')[-1]} FILE.jsonl or set {key}")
     from cofine.envs.dataset_file import read_dataset
 
-    records = read_dataset(path)
+    records = read_dataset(path, digest)
     check_records(records, str(path))
     return records
 
 
-def load_optimal_sets(path: str | Path | None, key: str) -> list[np.ndarray]:
-    """Per scenario of the dataset at config key ``key``, O(t) of each step as an (H, 6) bool array, in the
-    order :func:`load_episodes` gives the episodes; a CofineError if the file does not carry O(t)."""
+def optimal_tables(records: Sequence[dict], source: str) -> list[np.ndarray]:
+    """Per scenario record, O(t) of each step as an (H, 6) bool array; a CofineError if they lack it."""
     from cofine.envs.dataset_file import require_optimal_sets
-    from cofine.episodes import is_episodes_file
 
-    if path is not None and is_episodes_file(path):
-        raise CofineError(f"{key} {path} is an episodes file, which has no optimal sets O(t); labels=optimal_set "
-                          "needs a BabyAI/minicity dataset from `cofine data generate`, or labels=expert")
-    records = load_records(path, key)
-    require_optimal_sets(records, str(path), "labels=optimal_set")
+    require_optimal_sets(records, source, "labels=optimal_set")
     out = []
     for rec in records:
         table = np.zeros((len(rec["steps"]), NUM_ACTIONS), dtype=bool)
@@ -70,16 +67,32 @@ def load_optimal_sets(path: str | Path | None, key: str) -> list[np.ndarray]:
     return out
 
 
-def load_episodes(path: str | Path | None, key: str, style: str) -> list[Episode]:
-    """The episodes of config key ``key`` (data.train / data.cal): an episodes file, or a BabyAI/minicity
-    dataset turned into episodes with prompts in ``style``."""
-    from cofine.episodes import is_episodes_file, read_episodes
+@dataclass
+class SplitData:
+    """One training input (M_train or M_cal) as read once: its episodes, the sha256 of exactly the bytes
+    they came from, and with ``labels: optimal_set`` each episode's O(t) table."""
 
-    if path is not None and is_episodes_file(path):
-        return read_episodes(path)
+    episodes: list[Episode]
+    sha256: str
+    optimal: list[np.ndarray] | None = None
+
+
+def read_split(path: str | Path | None, key: str, style: str, optimal: bool = False) -> SplitData:
+    """The episodes of config key ``key`` (data.train / data.cal): an episodes file, or a BabyAI/minicity
+    dataset turned into episodes with prompts in ``style``; ``optimal`` also reads O(t) (datasets only)."""
+    from cofine.episodes import is_episodes_file, read_episodes
     from cofine.prompts import episodes_from_records
 
-    return episodes_from_records(load_records(path, key), style)
+    digest = hashlib.sha256()
+    if path is not None and is_episodes_file(path):
+        if optimal:
+            raise CofineError(f"{key} {path} is an episodes file, which has no optimal sets O(t); labels=optimal_set "
+                              "needs a BabyAI/minicity dataset from `cofine data generate`, or labels=expert")
+        episodes = read_episodes(path, digest)
+        return SplitData(episodes, digest.hexdigest())
+    records = load_records(path, key, digest)
+    tables = optimal_tables(records, str(path)) if optimal else None
+    return SplitData(episodes_from_records(records, style), digest.hexdigest(), tables)
 
 
 @dataclass

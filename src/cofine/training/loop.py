@@ -35,8 +35,7 @@ from cofine.training.data import (
     build_pairs,
     collate,
     epoch_batches,
-    load_episodes,
-    load_optimal_sets,
+    read_split,
     steps_in_epoch,
 )
 from cofine.training.lora import (
@@ -187,8 +186,10 @@ def _save_adapter(run_dir: Path, model, meta: dict) -> None:
     tmp.rename(final)
 
 
-def _calibration_record(cal, cal_metrics: dict, loaded, cfg: TrainConfig, adapter_identity: str | None) -> dict:
-    """calibration.json in the CALIB.json format of docs/contracts.md (δ computed on M_cal, no scores file)."""
+def _calibration_record(cal, cal_metrics: dict, loaded, cfg: TrainConfig, adapter_identity: str | None,
+                        cal_sha256: str) -> dict:
+    """calibration.json in the CALIB.json format of docs/contracts.md (δ computed on M_cal, no scores file;
+    ``cal_sha256`` is that of the bytes δ was computed from)."""
     from cofine.conformal import calibration_record
 
     identity = {
@@ -196,7 +197,7 @@ def _calibration_record(cal, cal_metrics: dict, loaded, cfg: TrainConfig, adapte
         "adapter": adapter_identity,
         "prompt_style": cfg.data.style,
         "dataset": cfg.data.cal,
-        "dataset_sha256": sha256_file(cfg.data.cal),
+        "dataset_sha256": cal_sha256,
     }
     return calibration_record(cal, identity, None, cal_metrics=cal_metrics)
 
@@ -218,6 +219,7 @@ class _Run:
     cal_records: list  # M_cal as episodes
     n_steps: dict[int, int]
     cal_optimal: list | None = None  # O(t) of M_cal per scenario (labels: optimal_set)
+    cal_sha256: str = ""  # of the M_cal bytes cal_records were read from
     epoch: int = 0  # last finished epoch
     delta: float | None = None
     log: list[dict] = field(default_factory=list)
@@ -233,12 +235,11 @@ def _setup(cfg: TrainConfig, run_dir: Path, resume: bool, overwrite: bool, accel
     from cofine.prompts import check_style
 
     check_style(cfg.data.style)
-    train_records = load_episodes(cfg.data.train, "data.train", cfg.data.style)
-    cal_records = load_episodes(cfg.data.cal, "data.cal", cfg.data.style)
-    train_optimal = cal_optimal = None  # O(t) per scenario, read (and refused) before the model loads
-    if cfg.labels == "optimal_set":
-        train_optimal = load_optimal_sets(cfg.data.train, "data.train")
-        cal_optimal = load_optimal_sets(cfg.data.cal, "data.cal")
+    sets = cfg.labels == "optimal_set"  # O(t) per scenario, read (and refused) before the model loads
+    train_data = read_split(cfg.data.train, "data.train", cfg.data.style, sets)
+    cal_data = read_split(cfg.data.cal, "data.cal", cfg.data.style, sets)
+    train_records, cal_records = train_data.episodes, cal_data.episodes
+    train_optimal, cal_optimal = train_data.optimal, cal_data.optimal
     phases = make_phases(cfg.curriculum)  # each pair's family is its episode's group, as in build_pairs
     step_groups = [e.group for e in train_records for _ in e.steps]
     pools = build_pools(phases, step_groups, cfg.optim.seed, source=str(cfg.data.train))
@@ -265,7 +266,7 @@ def _setup(cfg: TrainConfig, run_dir: Path, resume: bool, overwrite: bool, accel
         ckpt.warn_small_cal(len(cal_records), cfg.conformal.alpha, str(cfg.data.cal))
     if accel.is_main_process and (extra := unscheduled_families(phases, pairs.families)):
         print(f"cofine train: note: families {extra} in {cfg.data.train} are in no curriculum phase; not trained")
-    meta = {"base_model": loaded.identity, **_data_meta(cfg)}
+    meta = {"base_model": loaded.identity, **_data_meta(cfg, {"train": train_data.sha256, "cal": cal_data.sha256})}
     _main_only(accel, lambda: _open_run_dir(run_dir, to_dict(cfg), meta, resume, overwrite))
     optimizer = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=cfg.optim.lr)
     saved = ckpt.load_checkpoint(run_dir) if resume else None
@@ -279,7 +280,7 @@ def _setup(cfg: TrainConfig, run_dir: Path, resume: bool, overwrite: bool, accel
         for e in range(1, cfg.optim.epochs + 1)
     }
     run = _Run(cfg, run_dir, accel, loaded, head, optimizer, loss_fn, pairs, phases, pools, cal_records, n_steps,
-               cal_optimal=cal_optimal)
+               cal_optimal=cal_optimal, cal_sha256=cal_data.sha256)
     if split:
         run.split = split  # h_N of every training pair from the frozen layers 0..N−1, cached
         run.prefix = open_prefix_cache(loaded, split, cfg.prefix_cache, cfg.model.share_prefix)
@@ -372,7 +373,7 @@ def train(
     if accel.is_main_process:
         if run.last_plot == 0.0 and run.log:
             _plot(run.log, run_dir, cfg)
-        _finish(run_dir, run.loaded, cfg, final, final_metrics, run.log)
+        _finish(run_dir, run.loaded, cfg, final, final_metrics, run.log, run.cal_sha256)
     accel.wait_for_everyone()
     return run_dir
 
@@ -401,11 +402,15 @@ def _main_only(accel, fn) -> None:
         raise CofineError(msg)
 
 
-def _data_meta(cfg: TrainConfig) -> dict[str, str]:
-    """The datasets' identity (sha256 of M_train and M_cal) that a --resume must match."""
+def _data_meta(cfg: TrainConfig, read: dict[str, str] | None = None) -> dict[str, str]:
+    """The datasets' identity (sha256 of M_train and M_cal) that a --resume must match: ``read`` holds
+    the digests of the bytes the run was set up from, else the files are hashed as they are now."""
     out = {}
     for k in ("train", "cal"):
         path = getattr(cfg.data, k)
+        if read is not None:
+            out[f"{k}_sha256"] = read[k]
+            continue
         if path is None or not Path(path).is_file():
             raise CofineError(f"data.{k} dataset {path} does not exist; pass the dataset the run was trained on")
         out[f"{k}_sha256"] = sha256_file(path)
@@ -429,7 +434,8 @@ def _plot(log: list[dict], run_dir: Path, cfg: TrainConfig) -> None:
     plot_curves(log, run_dir / "curves.png", title=f"{cfg.method.name} λ={cfg.method.lam:g}")
 
 
-def _finish(run_dir: Path, loaded, cfg: TrainConfig, final, final_metrics: dict, log: list[dict]) -> None:
+def _finish(run_dir: Path, loaded, cfg: TrainConfig, final, final_metrics: dict, log: list[dict],
+            cal_sha256: str) -> None:
     """Write the final adapter and calibration.json (both present = the run is complete)."""
     from cofine.scoring.adapter_file import adapter_identity
 
@@ -445,5 +451,5 @@ def _finish(run_dir: Path, loaded, cfg: TrainConfig, final, final_metrics: dict,
         "run_config": to_dict(cfg),
     }
     _save_adapter(run_dir, loaded.model, meta)
-    record = _calibration_record(final, final_metrics, loaded, cfg, adapter_identity(run_dir / "adapter"))
+    record = _calibration_record(final, final_metrics, loaded, cfg, adapter_identity(run_dir / "adapter"), cal_sha256)
     atomic_write_json(run_dir / "calibration.json", record)
