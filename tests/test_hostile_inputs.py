@@ -158,7 +158,7 @@ ISSUE = [
     Case("issue-log-missing-field", "an interventions log episode without `n_steps`", _summ(),
          {"log.jsonl": json.dumps({k: v for k, v in LOG_EP.items() if k != "n_steps"}) + "\n"}, match="n_steps"),
     Case("issue-log-swapped-type", 'an interventions log with `n_helped: "no"`', _summ(),
-         {"log.jsonl": json.dumps(dict(LOG_EP, n_helped="no")) + "\n"}, match="n_helped"),
+         {"log.jsonl": json.dumps(dict(LOG_EP, n_helped="no")) + "\n"}, match="'n_helped' must be a count >= 0, got 'no'"),
     Case("issue-log-negative", "an interventions log with `n_help_requests: -5`", _summ(),
          {"log.jsonl": json.dumps(dict(LOG_EP, n_help_requests=-5)) + "\n"}, match="n_help_requests"),
     Case("issue-qhat-nan", "a calibration file with `qhat: NaN`", _eval(),

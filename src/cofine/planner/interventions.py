@@ -240,7 +240,9 @@ def check_log_line(rec: dict, where: str) -> dict:
                               f"{rec['in_set']!r} disagree (a choice exactly when chosen); {_LOG_FIX}")
     else:
         helped = rec.get("n_helped", 0)  # not read by the summary, but checked where present
-        if not _count(helped) or helped > rec["n_help_requests"] or rec["n_help_requests"] > rec["n_steps"]:
+        if not _count(helped):
+            raise CofineError(f"{where}: 'n_helped' must be a count >= 0, got {helped!r}; {_LOG_FIX}")
+        if helped > rec["n_help_requests"] or rec["n_help_requests"] > rec["n_steps"]:
             raise CofineError(f"{where}: n_helped {helped!r} <= n_help_requests {rec['n_help_requests']} <= "
                               f"n_steps {rec['n_steps']} does not hold; {_LOG_FIX}")
     return rec
