@@ -28,7 +28,7 @@ from cofine.conformal import (
 from cofine.conformal.bootstrap import RESAMPLED, ModelScores, paired_difference_ci
 from cofine.conformal.calibration import stack_tables
 from cofine.conformal.metrics import top_option
-from cofine.experiments.sweep import Group, Model
+from cofine.experiments.sweep import EXPERT, LABEL_WORDS, Group, Model
 from cofine.io import iter_jsonl
 from cofine.scores_file import as_arrays, read_scores
 
@@ -159,6 +159,9 @@ class Table:
     rows: list[Row] = field(default_factory=list)
     blocks: list[tuple[float, list[Row]]] = field(default_factory=list)
     differences: dict | None = None  # Table 1: CoFine − UA with a paired bootstrap interval
+    # Table 1 with methods.labels beyond the paper's: for each other kind, CoFine − UA on it and each
+    # method on it against the same method on the paper's labels, in the form of ``differences``
+    comparisons: list[dict] = field(default_factory=list)
 
     def all_rows(self) -> list[Row]:
         return self.rows + [r for _, rows in self.blocks for r in rows]
@@ -219,7 +222,7 @@ def full_set_levels(group_results: dict[Group, GroupResult]) -> list[float]:
 def _row(group_results: dict[Group, GroupResult], g: Group, label: str, level: str, split: str, ua: dict) -> Row:
     cell = group_results[g].levels[level][split]
     metrics = TABLE_METRICS + EXTRA_METRICS
-    rel = None if g.method in ("ua", "pretrained") else {k: rel_change(cell[k].mean, ua[k].mean) for k in metrics}
+    rel = None if g in (Group("ua"), Group("pretrained")) else {k: rel_change(cell[k].mean, ua[k].mean) for k in metrics}
     return Row(label, g, cell["set_size"].n, group_results[g].full_sets(level), {k: cell[k] for k in metrics}, rel)
 
 
@@ -233,8 +236,12 @@ def build_tables(group_results: dict[Group, GroupResult], coverage: float, table
         base = group_results[ua].levels[lkey][split]
         return [_row(group_results, g, label, lkey, split, base) for g, label in spec if g in group_results and group_results[g].cell(lkey, split)]
 
-    t1 = [(Group("pretrained"), "Pre-trained"), (ua, "UA"), (Group("ui"), "UI"), (main, ours)]
-    lambdas = sorted((g for g in group_results if g.method == "cofine"), key=lambda g: -(g.lam or 0.0))
+    kinds = sorted({g.labels for g in group_results} - {EXPERT}, key=lambda k: Group("ua", None, k).rank)
+    other = [(Group(g.method, g.lam, k), f"{label}, {LABEL_WORDS[k]}")
+             for k in kinds for g, label in ((ua, "UA"), (main, ours))]  # the same methods on another truth
+    t1 = [(Group("pretrained"), "Pre-trained"), (ua, "UA"), (Group("ui"), "UI"), (main, ours), *other]
+    lambdas = sorted((g for g in group_results if g.method == "cofine" and g.labels == EXPERT),
+                     key=lambda g: -(g.lam or 0.0))
     tables = {
         "table1": Table("val", coverage, rows(t1, level, "val")),
         "table2": Table("val", blocks=[(lvl, rows([(ua, "UA"), (main, "Ours")], level_key(lvl), "val"))
@@ -242,7 +249,7 @@ def build_tables(group_results: dict[Group, GroupResult], coverage: float, table
         "table3": Table("val", coverage, rows([(ua, "UA")] + [(g, f"λ={g.lam:g}") for g in lambdas], level, "val")),
     }
     if group_results[ua].cell(level, "ood"):
-        tables["table4"] = Table("ood", coverage, rows([(ua, "UA"), (main, ours)], level, "ood"))
+        tables["table4"] = Table("ood", coverage, rows([(ua, "UA"), (main, ours), *other], level, "ood"))
     return tables
 
 
@@ -294,7 +301,8 @@ class Analysis:
                 return {"split": t.split, "levels": [{"coverage_target": c, "rows": [row(r) for r in rows]}
                                                      for c, rows in t.blocks]}
             d = {"coverage_target": t.coverage_target, "split": t.split, "rows": [row(r) for r in t.rows]}
-            return {**d, "differences": t.differences} if t.differences else d
+            d = {**d, "differences": t.differences} if t.differences else d
+            return {**d, "comparisons": t.comparisons} if t.comparisons else d
 
         groups = {g.key: {k: v for k, v in asdict(a).items() if k != "group"} for g, a in self.groups.items()}
         return {"models": self.models, "groups": groups, "tables": {k: table(t) for k, t in self.tables.items()}}
@@ -314,7 +322,7 @@ class Analysis:
         def table(d: dict) -> Table:
             blocks = [(b["coverage_target"], [row(r) for r in b["rows"]]) for b in d.get("levels", [])]
             return Table(d["split"], d.get("coverage_target"), [row(r) for r in d.get("rows", [])], blocks,
-                         d.get("differences"))
+                         d.get("differences"), list(d.get("comparisons", [])))
 
         groups = {Group.parse(k): GroupResult(Group.parse(k), a["models"], with_stats(a["levels"]), a["curve"],
                                               a["set_size_hist"]) for k, a in results["groups"].items()}
@@ -333,12 +341,20 @@ def analyse(cfg, out: Path, models: list[Model]) -> Analysis:
         groups.setdefault(m.group, []).append(m.name)
     group_results = aggregate(per_model, groups, e.spread)
     tables = build_tables(group_results, e.coverage, e.table2_coverages, cfg.methods.main_lambda)
-    ua, main = groups.get(Group("ua"), []), groups.get(Group("cofine", cfg.methods.main_lambda), [])
-    if ua and main:  # Table 1's CoFine − UA with a paired 95 % bootstrap interval; seed s with seed s
-        pairs = list(zip(ua, main, strict=True))
-        tables["table1"].differences = {
-            "a": "ua", "b": Group("cofine", cfg.methods.main_lambda).key, "seeds": len(pairs),
-            "ci": paired_differences([out / "scores" / u for u, _ in pairs], [out / "scores" / c for _, c in pairs],
-                                     e.coverage),
-        }
+    ua, main = Group("ua"), Group("cofine", cfg.methods.main_lambda)
+
+    def compare(a: Group, b: Group) -> dict | None:
+        """B − A with a paired 95 % bootstrap interval; seed s of A with seed s of B."""
+        if not (groups.get(a) and groups.get(b)):
+            return None
+        pairs = list(zip(groups[a], groups[b], strict=True))
+        return {"a": a.key, "b": b.key, "seeds": len(pairs),
+                "ci": paired_differences([out / "scores" / x for x, _ in pairs],
+                                         [out / "scores" / y for _, y in pairs], e.coverage)}
+
+    tables["table1"].differences = compare(ua, main)  # Table 1's CoFine − UA
+    for kind in sorted({g.labels for g in groups} - {EXPERT}, key=lambda k: Group("ua", None, k).rank):
+        ua_k, main_k = Group("ua", None, kind), Group("cofine", cfg.methods.main_lambda, kind)
+        found = [compare(ua_k, main_k), compare(ua, ua_k), compare(main, main_k)]
+        tables["table1"].comparisons += [c for c in found if c is not None]
     return Analysis(per_model, group_results, tables)

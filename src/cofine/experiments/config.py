@@ -54,6 +54,9 @@ class MethodsSection:
     main_lambda: float = 0.1  # the λ of Tables 1, 2 and 4
     seeds: list[int] = field(default_factory=lambda: [0, 1, 2])
     ablation_seeds: list[int] | None = None  # seeds for the Table 3 λ other than main_lambda; null = seeds
+    # the truth each model is trained on (TrainConfig.labels): "expert" (the paper) and/or "optimal_set"
+    # (O(t), babyai); a kind besides "expert" trains UA and CoFine at main_lambda again, for every seed
+    labels: list[str] = field(default_factory=lambda: ["expert"])
 
 
 @dataclass
@@ -174,6 +177,14 @@ def _validate(cfg: ExperimentConfig) -> ExperimentConfig:
     if not m.ua:
         raise CofineError("methods.ua must be true: every table reports relative change against UA")
     from cofine.training.config import TRAIN_DTYPES
+    from cofine.training.losses import LABELS
+
+    if "expert" not in m.labels or len(set(m.labels)) != len(m.labels) or not set(m.labels) <= set(LABELS):
+        raise CofineError(f"methods.labels must list distinct kinds of {', '.join(LABELS)} including expert (the "
+                          f"paper's, which every table compares with), got {m.labels}")
+    if "optimal_set" in m.labels and d.distribution != "babyai":
+        raise CofineError("methods.labels optimal_set needs babyai data (O(t) comes from the optimal expert); "
+                          "remove it or set data.distribution: babyai")
 
     if cfg.dtype not in (None, *TRAIN_DTYPES):  # every sub-run trains or scores in it
         raise CofineError(f"dtype {cfg.dtype!r} is not one of {', '.join(TRAIN_DTYPES)}; fix dtype in the config")

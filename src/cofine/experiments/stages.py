@@ -43,6 +43,7 @@ RESERVED_TRAIN_KEYS = {
     "threads": "runtime.threads",
     "prefix_cache": "(the experiment's own prefix-cache/ folder)",
     "init_adapter": "warm_start.enabled",
+    "labels": "methods.labels",
 }
 PLAN_SAMPLE = 32  # scenarios per split whose steps --plan counts (the same first ones the sweep generates)
 PLAN_SAMPLE_TEXTWORLD = 6  # TextWorld games are seconds each to make (then cached): fewer for --plan
@@ -85,6 +86,8 @@ def train_overrides(spec: dict, data_dir: Path, runtime: dict) -> list[str]:
     }
     if spec.get("share_prefix"):
         own["model.share_prefix"] = True
+    if spec.get("labels"):  # a methods.labels kind besides the paper's
+        own["labels"] = spec["labels"]
     if spec.get("init"):  # fork from this seed's warm start (warm_start.enabled)
         own["init_adapter"] = str(data_dir.parent / spec["init"])
     if spec["lambda"] is not None:

@@ -34,59 +34,77 @@ DATA_SPLITS = ("train", "cal", "val", "ood")
 SCORED_SPLITS = ("cal", "val", "ood")
 
 
+EXPERT = "expert"  # the paper's truth: the dataset's action at every step (TrainConfig.labels)
+# methods.labels kinds other than the paper's: the tag they add to a model's name and a group's key, and
+# the words they add to its label
+LABEL_TAGS = {"optimal_set": "oset"}
+LABEL_WORDS = {"optimal_set": "O(t) labels"}
+
+
 @dataclass(frozen=True)
 class Group:
-    """Models that differ only in their seed: one row of a table (``lam`` only for CoFine)."""
+    """Models that differ only in their seed: one row of a table (``lam`` only for CoFine); ``labels`` is
+    the truth they were trained on (``methods.labels``)."""
 
     method: str  # pretrained | ua | ui | cofine | warm
     lam: float | None = None
+    labels: str = EXPERT
 
     @property
     def key(self) -> str:
-        """``pretrained``, ``ua``, ``ui``, ``cofine-l0.1``: the group's name in results.json."""
-        return f"cofine-l{self.lam:g}" if self.method == "cofine" else self.method
+        """``pretrained``, ``ua``, ``ui``, ``cofine-l0.1`` (``ua+oset`` for O(t) labels): the group's name in
+        results.json."""
+        key = f"cofine-l{self.lam:g}" if self.method == "cofine" else self.method
+        return key if self.labels == EXPERT else f"{key}+{LABEL_TAGS[self.labels]}"
 
     @property
     def label(self) -> str:
         if self.method == "cofine":
-            return f"CoFine λ={self.lam:g}"
-        return {"pretrained": "Pre-trained", "ua": "UA", "ui": "UI", "warm": "warm start"}[self.method]
+            name = f"CoFine λ={self.lam:g}"
+        else:
+            name = {"pretrained": "Pre-trained", "ua": "UA", "ui": "UI", "warm": "warm start"}[self.method]
+        return name if self.labels == EXPERT else f"{name}, {LABEL_WORDS[self.labels]}"
 
     @property
-    def rank(self) -> tuple[int, float]:
-        """Plot and table order: pre-trained, UA, UI, then CoFine by λ."""
-        return {"pretrained": 0, "ua": 1, "ui": 2}.get(self.method, 3), self.lam or 0.0
+    def rank(self) -> tuple[int, int, float]:
+        """Plot and table order: pre-trained, UA, UI, then CoFine by λ; other label kinds after the paper's."""
+        kind = 0 if self.labels == EXPERT else 1 + list(LABEL_TAGS).index(self.labels)
+        return kind, {"pretrained": 0, "ua": 1, "ui": 2}.get(self.method, 3), self.lam or 0.0
 
     @classmethod
     def parse(cls, key: str) -> Group:
         """The inverse of :attr:`key` (results.json written earlier names groups by key)."""
+        key, _, tag = key.partition("+")
+        labels = next((k for k, t in LABEL_TAGS.items() if t == tag), EXPERT) if tag else EXPERT
         if key.startswith("cofine-l"):
-            return cls("cofine", float(key.removeprefix("cofine-l")))
-        return cls(key)
+            return cls("cofine", float(key.removeprefix("cofine-l")), labels)
+        return cls(key, None, labels)
 
 
 @dataclass(frozen=True)
 class Model:
-    """One model of the sweep: ``method`` trained with ``lam`` (the loss's λ) and ``seed``."""
+    """One model of the sweep: ``method`` trained with ``lam`` (the loss's λ), ``seed`` and ``labels``."""
 
     method: str
     lam: float | None
     seed: int | None
+    labels: str = EXPERT
 
     @property
     def name(self) -> str:
         """``pretrained``, ``ua-l0-s0``, ``ui-l1-s0`` (``ui-s0`` when λ is the default), ``cofine-l0.1-s0``,
-        ``warm-s0``."""
+        ``warm-s0``; ``ua-l0-s0-oset`` for O(t) labels."""
         if self.method == "pretrained":
             return "pretrained"
         if self.method == "warm":
             return f"warm-s{self.seed}"
         lam = "0" if self.method == "ua" else None if self.lam is None else f"{self.lam:g}"
-        return f"{self.method}{'' if lam is None else '-l' + lam}-s{self.seed}"
+        name = f"{self.method}{'' if lam is None else '-l' + lam}-s{self.seed}"
+        return name if self.labels == EXPERT else f"{name}-{LABEL_TAGS[self.labels]}"
 
     @property
     def group(self) -> Group:
-        return Group(self.method, self.lam if self.method == "cofine" else None)
+        return Group(self.method, self.lam if self.method == "cofine" else None, self.labels)
 
 
 PRETRAINED = Model("pretrained", None, None)
@@ -131,7 +149,8 @@ class Stages(Protocol):
 
 
 def trained_models(cfg: ExperimentConfig) -> list[Model]:
-    """Every fine-tuned model of the sweep (§4.1 baselines and Table 3's λ), in plan order."""
+    """Every fine-tuned model of the sweep (§4.1 baselines and Table 3's λ), in plan order; each label kind
+    of ``methods.labels`` after the paper's trains UA and CoFine at the main λ again (UI has no set form)."""
     m = cfg.methods
     out = [Model("ua", 0.0, s) for s in m.seeds]
     if m.ui:
@@ -139,6 +158,8 @@ def trained_models(cfg: ExperimentConfig) -> list[Model]:
     for lam in m.cofine_lambdas:
         seeds = m.seeds if lam == m.main_lambda or m.ablation_seeds is None else m.ablation_seeds
         out += [Model("cofine", lam, s) for s in seeds]
+    for kind in (k for k in m.labels if k != EXPERT):
+        out += [Model("ua", 0.0, s, kind) for s in m.seeds] + [Model("cofine", m.main_lambda, s, kind) for s in m.seeds]
     return out
 
 
@@ -189,6 +210,8 @@ def plan_subruns(cfg: ExperimentConfig, model: str | None) -> list[SubRun]:
             subs.append(SubRun("train", w.name, spec, train_deps, w))
     for trained in trained_models(cfg):
         spec = {**common, "method": trained.method, "lambda": trained.lam, "seed": trained.seed}
+        if trained.labels != EXPERT:  # only then, so the paper's models keep their specs and done-markers
+            spec["labels"] = trained.labels
         deps = train_deps
         if warm:
             w = Model("warm", 0.0, trained.seed)

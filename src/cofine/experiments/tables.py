@@ -153,7 +153,8 @@ def render_table(name: str, table: Table, cov: float, n_val: int | None = None,
     body = level_table(table.blocks) if table.blocks else method_table(table.rows)
     where = f" {n_val} scenarios." if n_val else ""
     full = f" {FULL_SETS_NOTE}." if any(r.full_sets for r in rows) else ""
-    diffs = f"\n{differences_line(table.differences)}\n" if table.differences else ""
+    found = [table.differences] if table.differences else []
+    diffs = "".join(f"\n{differences_line(d)}\n" for d in [*found, *table.comparisons])
     caption = CAPTIONS[name].format(cov=f"{cov:g}", val=domain.val, ood_long=domain.ood_long)
     return f"**{TITLES[name]}.** {caption}{where}\n\n{body}\n\n_{spread_note(rows)}.{full}_\n{diffs}"
 

@@ -1,6 +1,6 @@
-"""The experiment keys ``data.expert`` (whose actions label the scenarios) and ``share_prefix`` (every
-forward runs a batch's shared first tokens once): validation, the sub-runs' specs, the estimate, and a
-tiny sweep that goes through both."""
+"""The experiment keys ``methods.labels`` (the truth models are trained on), ``data.expert`` (whose actions
+label the scenarios) and ``share_prefix`` (every forward runs a batch's shared first tokens once):
+validation, the sub-runs' specs, the estimate, the tables, and tiny sweeps that go through them."""
 
 from __future__ import annotations
 
@@ -13,7 +13,15 @@ import pytest
 from cofine.errors import CofineError
 from cofine.experiments import load_experiment_config, plan_subruns
 from cofine.experiments.stages import train_overrides
-from cofine.experiments.sweep import A_PRIORI_COSTS, a_priori_seconds, share_prefix_costs
+from cofine.experiments.sweep import (
+    A_PRIORI_COSTS,
+    EXPERT,
+    LABEL_TAGS,
+    Group,
+    Model,
+    a_priori_seconds,
+    share_prefix_costs,
+)
 
 FEW = ["methods.seeds=[0]", "methods.cofine_lambdas=[0.1]", "methods.ui=false"]
 
@@ -124,3 +132,81 @@ def test_a_sweep_with_the_optimal_expert_and_shared_prefixes(tmp_path):
     flat_got = np.concatenate([g.ravel() for g in got])
     assert flat_got.shape == flat_plain.shape
     assert np.nanmax(np.abs(flat_got - flat_plain)) < 1e-5
+
+
+@pytest.mark.parametrize("labels, says", [
+    ("[optimal_set]", "including expert"), ("[expert, expert]", "distinct"), ("[expert, oracle]", "distinct kinds of"),
+])
+def test_bad_label_kinds_are_refused(labels, says):
+    with pytest.raises(CofineError, match=f"methods.labels .*{says}"):
+        load_experiment_config("smoke", [f"methods.labels={labels}"])
+    with pytest.raises(CofineError, match="optimal_set needs babyai data"):
+        load_experiment_config("textworld-quick", ["methods.labels=[expert, optimal_set]"])
+
+
+def test_the_label_kinds_are_the_training_layers():
+    from cofine.training import TrainConfig
+    from cofine.training.losses import LABELS
+
+    assert TrainConfig().labels == EXPERT and {EXPERT, *LABEL_TAGS} == set(LABELS)
+
+
+def test_another_label_kind_adds_ua_and_the_main_cofine_per_seed_and_leaves_the_papers_specs():
+    cfg = [*FEW, "methods.seeds=[0, 1]", "methods.cofine_lambdas=[0.1, 0.5]"]
+    plain = {s.key: s for s in plan_subruns(load_experiment_config("smoke", cfg), "tiny")}
+    both = {s.key: s for s in plan_subruns(load_experiment_config("smoke", [*cfg, "methods.labels=[expert, optimal_set]"]),
+                                           "tiny")}
+    assert all(both[k].spec == s.spec for k, s in plain.items())  # a finished paper run extends in place
+    added = sorted(set(both) - set(plain))
+    assert added == sorted(f"{kind}/{m}-s{seed}-oset" for kind in ("train", "score") for m in ("ua-l0", "cofine-l0.1")
+                           for seed in (0, 1))
+    train = both["train/cofine-l0.1-s1-oset"]
+    assert train.spec["labels"] == "optimal_set" and train.model == Model("cofine", 0.1, 1, "optimal_set")
+    assert "labels=optimal_set" in train_overrides(train.spec, Path("data"), {})
+    assert not any(o.startswith("labels=") for o in train_overrides(plain["train/ua-l0-s0"].spec, Path("data"), {}))
+    own = load_experiment_config("smoke", [*FEW, "train.labels=optimal_set"])
+    with pytest.raises(CofineError, match="train.labels' is set by the experiment.*use 'methods.labels'"):
+        train_overrides(next(s for s in plan_subruns(own, "tiny") if s.kind == "train").spec, Path("data"), {})
+
+
+def test_a_groups_key_names_its_labels_and_reads_back():
+    for g in (Group("ua"), Group("cofine", 0.1), Group("ua", None, "optimal_set"), Group("cofine", 0.5, "optimal_set")):
+        assert Group.parse(g.key) == g
+    assert Group("cofine", 0.1, "optimal_set").key == "cofine-l0.1+oset"
+    assert Group("ua", None, "optimal_set").label == "UA, O(t) labels"
+    order = sorted([Group("cofine", 0.1, "optimal_set"), Group("ua", None, "optimal_set"), Group("cofine", 0.1),
+                    Group("ua"), Group("pretrained")], key=lambda g: g.rank)
+    assert [g.key for g in order] == ["pretrained", "ua", "cofine-l0.1", "ua+oset", "cofine-l0.1+oset"]
+
+
+@pytest.mark.slow
+def test_a_finished_run_extended_with_optimal_set_labels_reuses_it_and_compares_both(tmp_path, capsys):
+    from cofine.cli.main import main
+    from cofine.experiments.analysis import Analysis
+    from cofine.experiments.tables import render_table
+
+    out = tmp_path / "run"
+    args = ["experiment", "smoke", "--out", str(out), "runtime.progress=false", *FEW, "data.n_train=24",
+            "data.n_cal=30", "data.n_val=12", "data.n_ood=0"]
+    assert main(args) == 0
+    first = json.loads((out / "results.json").read_text())
+    capsys.readouterr()
+    assert main([*args, "methods.labels=[expert, optimal_set]"]) == 0
+    err = capsys.readouterr().err
+    assert err.count("done earlier, reused") == len(first["run"]["subruns"])
+    res = json.loads((out / "results.json").read_text())
+    t1 = res["tables"]["table1"]
+    assert [r["label"] for r in t1["rows"]] == ["Pre-trained", "UA", "Ours (λ=0.1)", "UA, O(t) labels",
+                                                "Ours (λ=0.1), O(t) labels"]
+    assert t1["rows"][:3] == first["tables"]["table1"]["rows"] and t1["differences"] == first["tables"]["table1"]["differences"]
+    assert [(c["b"], c["a"]) for c in t1["comparisons"]] == [("cofine-l0.1+oset", "ua+oset"), ("ua+oset", "ua"),
+                                                            ("cofine-l0.1+oset", "cofine-l0.1")]
+    assert t1["rows"][3]["rel"] is not None  # against the paper's UA, like every other row
+    for c in t1["comparisons"]:
+        assert set(c["ci"]) >= {"set_size", "help_rate", "coverage"}
+    text = render_table("table1", Analysis.from_json(res).tables["table1"], 0.95, 12)
+    assert "_ua+oset − ua, paired 95% bootstrap" in text and "_cofine-l0.1+oset − ua+oset, paired" in text
+    cfg = json.loads((out / "runs" / "ua-l0-s0-oset" / "meta.json").read_text())
+    assert cfg["base_model"] == "tiny:0"
+    assert "labels: optimal_set" in (out / "runs" / "ua-l0-s0-oset" / "config.yaml").read_text()
+    assert "labels: expert" in (out / "runs" / "ua-l0-s0" / "config.yaml").read_text()
