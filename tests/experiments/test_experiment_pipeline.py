@@ -308,6 +308,23 @@ def test_different_config_in_the_same_out_dir_is_refused(tmp_path):
         run_experiment(_cfg(["eval.coverage=0.9"]), out, stages=FakeStages())  # CoFine trains at 1−α
 
 
+def test_a_folder_saved_before_the_newer_keys_resumes_with_their_defaults(tmp_path):
+    """experiment.json written before share_prefix, data.expert and data.distribution existed: those runs
+    had the defaults, so the same config resumes; another value is a different config."""
+    out = tmp_path / "exp"
+    run_experiment(_cfg(), out, stages=FakeStages())
+    state = json.loads((out / "experiment.json").read_text())
+    del state["config"]["share_prefix"], state["config"]["data"]["expert"], state["config"]["data"]["distribution"]
+    (out / "experiment.json").write_text(json.dumps(state))
+    fake = FakeStages()
+    run_experiment(_cfg(), out, stages=fake)
+    assert fake.calls == []
+    with pytest.raises(CofineError, match=r"different config \(share_prefix: false -> true\)"):
+        run_experiment(_cfg(["share_prefix=true"]), out, stages=FakeStages())
+    with pytest.raises(CofineError, match=r'different config \(data.expert: "bot" -> "optimal"\)'):
+        run_experiment(_cfg(["data.expert=optimal"]), out, stages=FakeStages())
+
+
 def test_more_seeds_or_lambdas_extend_a_run_in_its_own_folder(tmp_path, backend):
     out = tmp_path / "exp"
     first = run_experiment(_cfg([*FEW, *backend]), out, stages=FakeStages())

@@ -257,8 +257,11 @@ def strip_non_defining(config: dict) -> dict:
     """``config`` (a resolved config as a dict, e.g. one saved by an older version) less the keys that
     may change between invocations on one run folder."""
     d = {k: (dict(v) if isinstance(v, dict) else v) for k, v in config.items() if k not in FREE_SECTIONS}
-    if isinstance(d.get("data"), dict):  # saved before data.distribution existed: those runs were babyai
+    # keys added later, with the value that every run saved before them had
+    d.setdefault("share_prefix", False)
+    if isinstance(d.get("data"), dict):
         d["data"].setdefault("distribution", "babyai")
+        d["data"].setdefault("expert", "bot")
     for k in ANALYSIS_ONLY_EVAL_KEYS:
         d.get("eval", {}).pop(k, None)
     return d
