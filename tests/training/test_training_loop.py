@@ -300,3 +300,18 @@ def test_the_run_vouches_for_the_bytes_it_trained_on(datasets, tmp_path, monkeyp
     assert hashlib.sha256(data["cal"].read_bytes()).hexdigest() != read["cal"]
     with pytest.raises(CofineError, match="trained on different inputs .*cal_sha256"):
         train(tiny_cfg(data), run, resume=True)
+
+
+def test_a_run_saved_before_a_newer_key_resumes_with_its_default(datasets, tmp_path):
+    """config.yaml of a run written before model.share_prefix and labels existed: that run had their
+    defaults, so --resume goes on; resuming with another value of them is refused."""
+    import yaml
+
+    run = train(tiny_cfg(datasets), tmp_path / "run", stop_after=1)
+    saved = yaml.safe_load((run / "config.yaml").read_text())
+    del saved["model"]["share_prefix"], saved["labels"]
+    (run / "config.yaml").write_text(yaml.safe_dump(saved))
+    with pytest.raises(CofineError, match="different config .*model.share_prefix"):
+        train(tiny_cfg(datasets, "model.share_prefix=true"), run, resume=True)
+    train(tiny_cfg(datasets), run, resume=True)
+    assert [r["epoch"] for r in read_jsonl(run / "log.jsonl")] == [1, 2, 3]

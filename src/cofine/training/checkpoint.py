@@ -20,11 +20,11 @@ import numpy as np
 import torch
 import yaml
 
-from cofine.config import diff_keys, read_yaml_mapping
+from cofine.config import diff_keys, merge_dicts, read_yaml_mapping, to_dict
 from cofine.errors import CofineError
 from cofine.io import atomic_write_json, atomic_write_text, read_json_object, versions, write_error
 from cofine.locks import LOCK_NAME, lock_run_dir
-from cofine.training.config import VOLATILE_KEYS
+from cofine.training.config import VOLATILE_KEYS, TrainConfig
 
 CKPT_DIR = "checkpoint"
 LATEST = "latest.json"
@@ -156,6 +156,8 @@ def prepare_run_dir(run_dir: Path, cfg: dict, meta: dict, resume: bool, overwrit
         if not saved_cfg.is_file():
             raise CofineError(f"{run_dir} holds files but no cofine run (no config.yaml); choose another --out")
         saved = read_yaml_mapping(saved_cfg, "the run folder's own config.yaml")
+        # a key added to TrainConfig after the run was saved held its default in that run
+        saved = merge_dicts(to_dict(TrainConfig()), saved)
         diff = diff_keys(saved, cfg, ignore=VOLATILE_KEYS, missing_is_none=True)
         if diff:
             raise CofineError(
