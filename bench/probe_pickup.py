@@ -109,11 +109,12 @@ def main(argv: list[str]) -> int:
 
     cfg_path = args.run / "config.yaml"
     if not cfg_path.is_file():
-        raise SystemExit(f"{args.run} holds no experiment (no config.yaml); pass a `cofine experiment` folder")
+        raise CofineError(f"{args.run} holds no experiment (no config.yaml); pass a `cofine experiment` folder")
     cfg = yaml.safe_load(cfg_path.read_text())
     top = (cfg.get("train") or {}).get("lora", {}).get("top_layers")
     if top is None:
-        raise SystemExit(f"{args.run} was run without train.lora.top_layers: it caches no activations")
+        raise CofineError(f"{args.run} was run without train.lora.top_layers, so it caches no activations; "
+                          "pass a run of quick or cpu")
     torch.set_num_threads(2)
     loaded = load_model(cfg.get("model") or ExperimentConfig.model, dtype=cfg.get("dtype"))
     n_split = split_of(loaded.model, top)

@@ -23,9 +23,14 @@ def _run(script: str, *argv: str) -> subprocess.CompletedProcess:
         ("bench_learning.py", ["--model", "tiny", "--recipes", "--recipe", "x=lora.rank=4", "--n-train", "2",
                                "--n-cal", "2"], "unknown config key 'lora.rank' in section 'lora'"),
         ("bench_training.py", ["--model", "/nosuch/model", "--steps", "1"], "model path /nosuch/model does not exist"),
+        ("probe_pickup.py", ["{tmp}"], "holds no experiment (no config.yaml)"),
+        ("probe_pickup.py", ["{tmp}/plain"], "without train.lora.top_layers, so it caches no activations"),
     ],
 )
 def test_bad_input_is_a_one_line_error(tmp_path, script, argv, message):
+    (tmp_path / "plain").mkdir()
+    (tmp_path / "plain" / "config.yaml").write_text("model: tiny\ntrain: {}\n")  # a run of every layer
+    argv = [a.format(tmp=tmp_path) for a in argv]
     out = tmp_path / "out"
     res = _run(script, *argv, *(["--out", str(out)] if script == "bench_learning.py" else []))
     assert res.returncode == 2, res.stderr
