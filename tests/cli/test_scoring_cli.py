@@ -60,6 +60,33 @@ def test_score_with_shared_prefixes_matches_the_plain_path_and_runs_fewer_tokens
         np.testing.assert_allclose(np.asarray(rec["probs"]), w, atol=1e-5)
 
 
+def test_score_over_a_prefix_cache_runs_only_the_adapted_layers_and_matches(dataset, tmp_path, capsys):
+    """An adapter of the top layer of the tiny model's two, scored with --prefix-cache: the frozen layer's
+    activations land in the cache and the scores equal the full forward's; without an adapter it is
+    refused before anything is written."""
+    from cofine.training import load_train_config, train
+
+    path, records = dataset
+    run = train(load_train_config(None, [
+        "model.name=tiny", "model.dtype=fp32", f"data.train={path}", f"data.cal={path}", "optim.epochs=1",
+        "optim.steps_per_epoch=2", "conformal.alpha=0.25", "curriculum=off", "lora.top_layers=1", "progress=false"]),
+        tmp_path / "run")
+    args = ["score", str(path), "--model", "tiny", "--dtype", "fp32", "--adapter", str(run / "adapter"), "--no-progress"]
+    assert main([*args, "--out", str(tmp_path / "full.jsonl")]) == 0
+    cache = tmp_path / "cache"
+    assert main([*args, "--out", str(tmp_path / "top.jsonl"), "--prefix-cache", str(cache)]) == 0
+    assert list(cache.glob("*/chunk-*.pt"))
+    (_, full), (_, top) = read_scores(tmp_path / "full.jsonl"), read_scores(tmp_path / "top.jsonl")
+    for a, b in zip(full, top, strict=True):
+        np.testing.assert_allclose(np.asarray(a["probs"]), np.asarray(b["probs"]), atol=1e-5)
+    capsys.readouterr()
+    plain = ["score", str(path), "--model", "tiny", "--out", str(tmp_path / "x.jsonl"), "--prefix-cache", str(cache)]
+    assert main(plain) == 2
+    err = capsys.readouterr().err
+    assert "--prefix-cache needs an --adapter trained on the top layers only" in err and err.count("\n") == 1
+    assert not (tmp_path / "x.jsonl").exists() and not list(tmp_path.glob(".x.jsonl*"))
+
+
 def test_scores_header_and_rows_name_the_dataset_as_labelled(dataset, tiny):
     from cofine.io import sha256_file
     from cofine.scoring import score_rows, scores_header

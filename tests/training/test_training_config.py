@@ -116,6 +116,23 @@ def test_epoch_batches_are_seeded_and_without_replacement():
     assert steps_in_epoch(10, 4, None) == 2 and steps_in_epoch(3, 4, None) == 1 and steps_in_epoch(10, 4, 7) == 7
 
 
+def test_balanced_batches_draw_every_action_of_the_pool_alike_and_are_seeded():
+    targets = np.array([2] * 80 + [3] * 10 + [0] * 10)  # "go forward" 80 %, "pick up" and "turn left" 10 %
+    pool = np.arange(5, 100)  # a phase's pool: a subset of the pairs
+    a = epoch_batches(pool, 750, 8, seed=1, epoch=2, targets=targets)
+    assert a.shape == (750, 8) and set(a.ravel().tolist()) <= set(pool.tolist())
+    share = np.bincount(targets[a.ravel()], minlength=4)[[0, 2, 3]] / a.size
+    assert np.all(np.abs(share - 1 / 3) < 0.02), share  # 6,000 draws: each class ~1/3 (s.e. 0.006)
+    assert np.array_equal(a, epoch_batches(pool, 750, 8, seed=1, epoch=2, targets=targets))
+    assert not np.array_equal(a, epoch_batches(pool, 750, 8, seed=1, epoch=3, targets=targets))
+
+
+@pytest.mark.parametrize("bad", ["optim.sampling=weighted", "optim.sampling=Balanced"])
+def test_unknown_sampling_is_refused(bad):
+    with pytest.raises(CofineError, match="optim.sampling must be one of uniform, balanced"):
+        load_train_config(None, ["model.name=tiny", bad])
+
+
 def test_collate_right_pads():
     pairs = StepPairs([[5, 6, 7], [8]], np.array([3, 1]), ["GoTo", "GoTo"], np.array([0, 0]), np.array([0, 1]))
     ids, mask, y = collate(pairs, np.array([1, 0]), pad_id=0)

@@ -2,6 +2,7 @@
 
 import json
 
+import numpy as np
 import pytest
 import torch
 from safetensors.torch import load_file
@@ -315,3 +316,23 @@ def test_a_run_saved_before_a_newer_key_resumes_with_its_default(datasets, tmp_p
         train(tiny_cfg(datasets, "model.share_prefix=true"), run, resume=True)
     train(tiny_cfg(datasets), run, resume=True)
     assert [r["epoch"] for r in read_jsonl(run / "log.jsonl")] == [1, 2, 3]
+
+
+def test_balanced_sampling_trains_on_the_rare_actions_and_resumes_to_the_same_run(datasets, tmp_path, monkeypatch):
+    import cofine.training.loop as loop
+
+    drawn = []
+    real = loop.epoch_batches
+    monkeypatch.setattr(loop, "epoch_batches", lambda *a, **k: drawn.append(real(*a, **k)) or drawn[-1])
+    cfg = tiny_cfg(datasets, "optim.sampling=balanced", "optim.steps_per_epoch=20")
+    straight = train(cfg, tmp_path / "straight")
+    targets = np.concatenate([r["actions"] for r in read_jsonl(datasets["train"])])
+    seen = np.unique(np.concatenate([b.ravel() for b in drawn]))  # the pairs of the phases' pools that were drawn
+    plain = np.bincount(targets[seen], minlength=6)
+    got = np.bincount(targets[np.concatenate([b.ravel() for b in drawn])], minlength=6)
+    rare = int(np.argmin(np.where(plain > 0, plain, plain.max() + 1)))  # the rarest action of the pools
+    assert got[rare] / got.sum() > plain[rare] / plain.sum()  # drawn more often than it occurs
+    part = tmp_path / "part"
+    train(cfg, part, stop_after=1)
+    train(cfg, part, resume=True)
+    assert stable_log(part) == stable_log(straight)

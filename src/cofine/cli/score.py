@@ -53,6 +53,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--dtype", default="auto", choices=["auto", "bf16", "fp32", "fp16"], help="weight dtype")
     p.add_argument("--cache", default=None, metavar="DIR", help="keep scores of prompts here and reuse them")
     p.add_argument("--compile", action="store_true", help="torch.compile the scorer (faster on long runs)")
+    p.add_argument("--prefix-cache", default=None, metavar="DIR",
+                   help="with an adapter of the top layers only (lora.top_layers): keep the frozen layers' "
+                        "activations here and run only the adapted layers (e.g. an experiment's prefix-cache/)")
     p.add_argument("--share-prefix", action="store_true",
                    help="run a batch's shared first tokens once (fewer tokens; equal up to fp32 rounding)")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
@@ -109,6 +112,13 @@ def _score(args: argparse.Namespace, out: Path, resume_dir: Path, episodes: bool
 
     shard = Shard.from_env()
     loaded = load_model(args.model, args.adapter, args.device or device_for(shard), args.dtype)
+    split = 0
+    if args.prefix_cache:
+        layers = loaded.meta.get("adapted_layers") if loaded.adapter_identity is not None else None
+        if not layers:
+            raise CofineError("--prefix-cache needs an --adapter trained on the top layers only (lora.top_layers); "
+                              "drop --prefix-cache to score every layer")
+        split = min(layers)
     scorer = Scorer(
         loaded,
         batch_size=args.batch_size,
@@ -118,6 +128,8 @@ def _score(args: argparse.Namespace, out: Path, resume_dir: Path, episodes: bool
         shard=shard,
         compile=args.compile,
         share_prefix=args.share_prefix,
+        prefix_split=split,
+        prefix_dir=args.prefix_cache,
     )
     read_digest = hashlib.sha256()  # of the bytes scored, whatever the file holds later
     if episodes:

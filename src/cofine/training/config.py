@@ -56,6 +56,9 @@ class OptimSection:
     max_grad_norm: float | None = None  # None = no clipping (the paper does not clip)
     schedule: str = "constant"  # constant (the paper) | cosine: decay to 0 over the run after the warm-up
     warmup_steps: int = 0  # linear warm-up from 0 over the first N optimiser steps
+    # uniform: passes over the pool without replacement (the paper); balanced: draws with replacement, each
+    # expert action of the pool equally likely (a rare action such as "pick up" as often as "go forward")
+    sampling: str = "uniform"
 
 
 @dataclass
@@ -106,6 +109,7 @@ class TrainConfig:
 # paths (the data's identity is its sha256, checked separately in meta.json), so a moved folder resumes
 VOLATILE_KEYS = ("progress", "threads", "model.device", "data.train", "data.cal", "prefix_cache", "init_adapter")
 SCHEDULES = ("constant", "cosine")
+SAMPLINGS = ("uniform", "balanced")
 TRAIN_DTYPES = ("auto", "bf16", "fp32")  # fine-tuning weights (fp16 overflows in Gemma)
 
 
@@ -148,6 +152,8 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         raise CofineError(f"optim.steps_per_epoch must be >= 1 or null (one pass), got {o.steps_per_epoch}")
     if o.schedule not in SCHEDULES:
         raise CofineError(f"optim.schedule must be one of {', '.join(SCHEDULES)}, got {o.schedule!r}")
+    if o.sampling not in SAMPLINGS:
+        raise CofineError(f"optim.sampling must be one of {', '.join(SAMPLINGS)}, got {o.sampling!r}")
     if o.warmup_steps < 0:
         raise CofineError(f"optim.warmup_steps must be >= 0, got {o.warmup_steps}")
     if cfg.lora.top_layers is not None and cfg.lora.top_layers < 1:

@@ -136,14 +136,21 @@ def steps_in_epoch(pool_size: int, batch_size: int, steps_per_epoch: int | None)
     return steps_per_epoch if steps_per_epoch is not None else max(1, pool_size // batch_size)
 
 
-def epoch_batches(pool: np.ndarray, n_steps: int, batch_size: int, seed: int, epoch: int) -> np.ndarray:
-    """(n_steps, B) pair indices for ``epoch``: successive random permutations of ``pool``.
+def epoch_batches(pool: np.ndarray, n_steps: int, batch_size: int, seed: int, epoch: int,
+                  targets: np.ndarray | None = None) -> np.ndarray:
+    """(n_steps, B) pair indices for ``epoch``: successive random permutations of ``pool``, or with
+    ``targets`` ((N,) each pair's right option: class-balanced sampling) draws with replacement in which
+    every target value present in the pool is equally likely.
 
     Sampling is without replacement within each pass over the pool; the generator is seeded by
     (seed, epoch) so any epoch can be reproduced on its own (resume, every DDP rank alike).
     """
     rng = np.random.default_rng([seed, epoch])
     need = n_steps * batch_size
+    if targets is not None:
+        _, inverse, counts = np.unique(targets[pool], return_inverse=True, return_counts=True)
+        p = 1.0 / counts[inverse]  # (|pool|,) each class's pairs share an equal total
+        return rng.choice(pool, size=need, replace=True, p=p / p.sum()).reshape(n_steps, batch_size)  # (S, B)
     chunks, have = [], 0
     while have < need:
         chunks.append(rng.permutation(pool))

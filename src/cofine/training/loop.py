@@ -304,7 +304,8 @@ def _epoch(run: _Run, epoch: int, bar) -> None:
         run.delta = cal.delta
     t1 = time.perf_counter()
     pool = run.pools[phase.index]
-    batches = epoch_batches(pool, run.n_steps[epoch], cfg.optim.batch_size, cfg.optim.seed, epoch)  # (S, B)
+    balanced = run.pairs.targets if cfg.optim.sampling == "balanced" else None
+    batches = epoch_batches(pool, run.n_steps[epoch], cfg.optim.batch_size, cfg.optim.seed, epoch, balanced)  # (S, B)
     terms = _run_epoch(run, batches, bar, epoch)
     secs = time.perf_counter() - t1
     rec.update(delta=run.delta, pool=len(pool), steps=len(batches), examples=int(batches.size))
