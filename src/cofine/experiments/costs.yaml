@@ -55,9 +55,9 @@ rows:
         on the top 4 layers; LoRA in every layer 4.65x slower than the top 4 (bench/bench_training.py
         --style focus --threads 1 on that CPU: 0.27 against 1.26 examples/s)
       checked: >-
-        low for prompts: quick took 1 h 51 min where --plan said ~88 min (fresh clone, same kind of CPU,
-        2026-12-17; prompts 1.6-1.8x slower than this row, training close to it;
-        docs/results/quick-fp32-avx2.md)
+        AVX2 CPUs differ 2x: quick took 1 h 51 min on a family-23 EPYC (2026-12-17,
+        docs/results/quick-fp32-avx2.md) and 56.5 min on a family-25 EPYC (2026-12-18,
+        docs/results/quick-fp32-zen3.md), where --plan said ~88 min
   cuda:
     prompt: 0.01
     prompt_top: 0.005

@@ -436,7 +436,7 @@ def opening_lines(subruns: list[SubRun], cfg: ExperimentConfig, stages: Stages, 
     lines = [f"cofine experiment {cfg.name}: estimate ~{minutes} min on this machine{left} (a-priori, from "
              f"--plan's figures for {row}{at_once}; an estimate, not a measurement: the ETA below is measured)"]
     if A_PRIORI_PROVENANCE[row].get("checked"):
-        lines.append(f"  that row was checked once: {A_PRIORI_PROVENANCE[row]['checked']}")
+        lines.append(f"  that row against measured runs: {A_PRIORI_PROVENANCE[row]['checked']}")
     if row.startswith("cpu-fp32"):
         _, bf16, _ = _estimate(subruns, cfg, stages, out, "cpu-bf16")
         if cfg.dtype == "fp32":
