@@ -104,15 +104,21 @@ def run_delay(pid: int) -> float:
 
 
 def wait_until(condition: Callable[[], object], what: str, proc: subprocess.Popen | None = None,
-               timeout: float = HANG_S) -> None:
+               timeout: float = HANG_S, kill: bool = False) -> None:
     """Poll ``condition`` until it holds; an AssertionError naming ``what`` if ``proc`` ends first or after
-    ``timeout`` s (a hang guard, not a bound)."""
+    ``timeout`` s (a hang guard, not a bound). ``kill``: on that error, kill ``proc``'s session first."""
     deadline = time.monotonic() + timeout
     while not condition():
+        failure = None
         if proc is not None and proc.poll() is not None:
-            raise AssertionError(f"the process exited (rc {proc.returncode}) before {what}")
-        if time.monotonic() > deadline:
-            raise AssertionError(f"{what} did not happen within {timeout:.0f} s")
+            failure = f"the process exited (rc {proc.returncode}) before {what}"
+        elif time.monotonic() > deadline:
+            failure = f"{what} did not happen within {timeout:.0f} s"
+        if failure:
+            if kill and proc is not None:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(proc.pid, signal.SIGKILL)
+            raise AssertionError(failure)
         time.sleep(0.05)
 
 
@@ -196,3 +202,18 @@ def stop_when_ready(cmd: list[str], needle: str, how: str, ready: Callable[[subp
         if reader.is_alive():
             reader.join(timeout=30)
     return Stopped(rc, "".join(seen + rest), stopped_in, left)
+
+
+def interrupt(proc: subprocess.Popen, sig: int = signal.SIGTERM) -> str:
+    """Send ``sig`` to ``proc`` (started with ``stderr=PIPE, text=True, start_new_session=True``) and return
+    its stderr once it exits; if it has not exited when this returns by an error, its session is killed.
+    It must exit 130 with the one line "cofine: interrupted"."""
+    try:
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=HANG_S)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 130, (proc.returncode, err)
+    assert err.strip().splitlines() == ["cofine: interrupted"], err
+    return err

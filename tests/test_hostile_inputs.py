@@ -13,7 +13,6 @@ see what an older commit did with the same inputs:
 
 from __future__ import annotations
 
-import copy
 import json
 import os
 import re
@@ -23,13 +22,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-PERCEPTS = [["wall", -1, 0], ["red ball", 2, 1]]
-REC = {
-    "schema": 1, "id": "babyai-val-00000", "distribution": "babyai", "split": "val", "family": "GoTo",
-    "mission": "go to the red ball", "env_id": "cofine/BabyAI-GoTo-v0", "seed": 7, "horizon": 2,
-    "actions": [2, 2], "action_names": ["go forward", "go forward"],
-    "steps": [{"percepts": PERCEPTS, "carrying": None}, {"percepts": PERCEPTS, "carrying": None}],
-}  # fmt: skip
+from records import dataset_text as dataset  # n scenario records, ids babyai-val-00000...
+
 HEAD = {"kind": "cofine-scores", "schema": 1, "model": "tiny:0", "adapter": None, "prompt_style": "paper",
         "dataset": "d.jsonl", "dataset_sha256": None, "n_scenarios": 2}  # fmt: skip
 SREC = {"id": "s0", "family": "GoTo", "actions": [1, 2], "probs": [[0.5, 0.5, 0, 0, 0, 0], [0, 0, 1, 0, 0, 0]]}
@@ -37,10 +31,6 @@ CALIB = {"kind": "cofine-calibration", "schema": 1, "alpha": 0.1, "delta": 0.2, 
          "full_sets": False, "model": "tiny:0", "adapter": None, "prompt_style": "paper"}  # fmt: skip
 EP_HEAD = {"kind": "cofine-episodes", "schema": 1}
 STEP = {"prompt": "Pick one.\n0: a\n1: b\nAnswer:", "options": ["a", "b"], "answer": 1}
-
-
-def dataset(n: int = 2, **edit) -> str:
-    return "".join(json.dumps({**copy.deepcopy(REC), "id": f"babyai-val-{i:05d}", **edit}) + "\n" for i in range(n))
 
 
 def scores(recs: list[dict] | None = None, **head) -> str:

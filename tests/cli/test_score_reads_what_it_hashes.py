@@ -4,23 +4,15 @@ holds when scoring ends."""
 from __future__ import annotations
 
 import hashlib
-import json
 
 import cofine.scoring
 from cofine.cli.main import main
 from cofine.scores_file import read_scores
-
-PERCEPTS = [["wall", -1, 0], ["red ball", 2, 1]]
-REC = {
-    "schema": 1, "distribution": "babyai", "split": "val", "family": "GoTo",
-    "mission": "go to the red ball", "env_id": "cofine/BabyAI-GoTo-v0", "seed": 7, "horizon": 2,
-    "actions": [2, 2], "action_names": ["go forward", "go forward"],
-    "steps": [{"percepts": PERCEPTS, "carrying": None}, {"percepts": PERCEPTS, "carrying": None}],
-}  # fmt: skip
+from records import dataset_text
 
 
 def _dataset(path, n=2):
-    path.write_text("".join(json.dumps({**REC, "id": f"babyai-val-{i:05d}"}) + "\n" for i in range(n)))
+    path.write_text(dataset_text(n))
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 

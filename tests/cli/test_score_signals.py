@@ -5,7 +5,6 @@ stopped (to fp32 rounding: the rows after the stop are batched differently)."""
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -13,15 +12,8 @@ import sys
 import numpy as np
 import pytest
 
-from proctools import HANG_S, wait_until
-
-PERCEPTS = [["wall", -1, 0], ["red ball", 2, 1]]
-REC = {
-    "schema": 1, "distribution": "babyai", "split": "val", "family": "GoTo",
-    "mission": "go to the red ball", "env_id": "cofine/BabyAI-GoTo-v0", "seed": 7, "horizon": 2,
-    "actions": [2, 2], "action_names": ["go forward", "go forward"],
-    "steps": [{"percepts": PERCEPTS, "carrying": None}, {"percepts": PERCEPTS, "carrying": None}],
-}  # fmt: skip
+from proctools import HANG_S, interrupt, wait_until
+from records import records
 
 
 def _score(data, out, *extra):
@@ -32,20 +24,13 @@ def _score(data, out, *extra):
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["sigterm", "sigint"])
 def test_a_stopped_score_leaves_no_output_and_resumes_to_the_same_scores(sig, tmp_path):
     data = tmp_path / "d.jsonl"
-    data.write_text("".join(json.dumps({**REC, "id": f"babyai-val-{i:05d}", "seed": i}) + "\n" for i in range(150)))
+    data.write_text("".join(json.dumps({**r, "seed": i}) + "\n" for i, r in enumerate(records(150))))
     out = tmp_path / "s.jsonl"
     partial = tmp_path / ".s.jsonl.partial"
     proc = subprocess.Popen(_score(data, out), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             start_new_session=True)
-    try:
-        wait_until(lambda: any(partial.glob("*/chunk-*.npz")), "a first cache chunk is written", proc)
-        proc.send_signal(sig)
-        _, err = proc.communicate(timeout=HANG_S)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-    assert proc.returncode == 130, (proc.returncode, err)
-    assert err.strip().splitlines() == ["cofine: interrupted"], err
+    wait_until(lambda: any(partial.glob("*/chunk-*.npz")), "a first cache chunk is written", proc, kill=True)
+    interrupt(proc, sig)
     assert not out.exists() and not list(tmp_path.glob("*.tmp")) and not list(tmp_path.glob(".s.jsonl.*.tmp"))
     assert any(partial.glob("*/chunk-*.npz"))  # what was scored is kept for the rerun
 

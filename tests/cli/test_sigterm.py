@@ -3,20 +3,11 @@ worker left and no temp file; the handlers are installed before the sub-commands
 
 from __future__ import annotations
 
-import os
 import signal
 import subprocess
 import sys
 
-from proctools import HANG_S, children, wait_until
-
-
-def _alive(pid: int) -> bool:
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
-    except (OSError, IndexError):
-        return False
+from proctools import alive, children, interrupt, wait_until
 
 
 def test_sigterm_to_data_generate_stops_it_and_its_pool_quietly(tmp_path):
@@ -26,17 +17,10 @@ def test_sigterm_to_data_generate_stops_it_and_its_pool_quietly(tmp_path):
          "--n", "5000", "--workers", "2", "--no-progress", "--out", str(out)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
     )  # fmt: skip
-    try:
-        wait_until(lambda: len(children(proc.pid)) >= 2, "the generation pool starts", proc)
-        workers = children(proc.pid)
-        proc.send_signal(signal.SIGTERM)
-        _, err = proc.communicate(timeout=HANG_S)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-    assert proc.returncode == 130, (proc.returncode, err)
-    assert err.strip().splitlines() == ["cofine: interrupted"], err
-    wait_until(lambda: not any(_alive(w) for w in workers), "the workers exit")
+    wait_until(lambda: len(children(proc.pid)) >= 2, "the generation pool starts", proc, kill=True)
+    workers = children(proc.pid)
+    interrupt(proc, signal.SIGTERM)
+    wait_until(lambda: not any(alive(w) for w in workers), "the workers exit")
     assert sorted(p.name for p in tmp_path.iterdir()) == [], list(tmp_path.iterdir())
 
 
