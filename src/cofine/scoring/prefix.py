@@ -197,7 +197,6 @@ class PrefixCache:
         todo = sorted({tokens_key(s): i for i, s in enumerate(seqs) if self.get(s) is None}.values())
         if todo:
             if self.share_prefix:
-
                 batches = prefix_batches([seqs[i] for i in todo], batch_size, max_tokens)
             else:
                 batches = length_batches([len(seqs[i]) for i in todo], batch_size, max_tokens)
@@ -215,7 +214,6 @@ class PrefixCache:
     def _compute(self, model: nn.Module, group: list, split: int, device, pad_id: int) -> Sequence[torch.Tensor]:
         """h_N of one batch of token lists: (B, T, H) padded, or a list of (T_i, H) with shared prefixes."""
         if self.share_prefix:
-
             p = common_prefix(group)
             if len(group) > 1 and p >= MIN_SHARED:
                 return shared_bottom_rows(model, group, p, split, pad_id, device)

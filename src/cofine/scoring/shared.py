@@ -112,7 +112,6 @@ def _fill_skipped(cache, n_layers: int, length: int, like: torch.Tensor) -> None
 @contextlib.contextmanager
 def _only_layers(model: nn.Module, lo: int, hi: int):
     """Run decoder layers lo..hi-1 only (the others return their input)."""
-
     n = len(decoder_layers(model))
     with skipped(model, 0, lo), skipped(model, hi, n):
         yield
@@ -120,7 +119,6 @@ def _only_layers(model: nn.Module, lo: int, hi: int):
 
 def _grab(model: nn.Module, lo: int, hi: int, final: bool, **inputs) -> torch.Tensor:
     """(B, T, H): the decoder's last hidden state (``final``, after the norm) or layer hi−1's output."""
-
     decoder = model.get_decoder()
     if final:
         with _only_layers(model, lo, hi):
@@ -151,7 +149,6 @@ def shared_pass(
     (B, S, H), right padded, with ``suffix_mask`` (B, S). Returns (prefix states (1, P, H), row states
     (B, S, H)): after the final norm when ``final`` (the model's last hidden state), else layer hi−1's output.
     """
-
     decoder = model.get_decoder()
     n_layers = len(decoder_layers(model))
     key = "input_ids" if prefix.dtype == torch.long else "inputs_embeds"
@@ -171,7 +168,6 @@ def shared_pass(
 
 def _split_ids(seqs: Sequence[Sequence[int]], p: int, pad_id: int, device) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """(1, P) shared ids, (B, S) own ids right padded, (B, S) their mask."""
-
     prefix = torch.as_tensor(list(seqs[0][:p]), dtype=torch.long, device=device)[None]  # (1, P)
     own, mask = pad_batch([s[p:] for s in seqs], pad_id, device)  # (B, S), (B, S)
     return prefix, own, mask
@@ -181,7 +177,6 @@ def shared_option_logits(
     model: nn.Module, seqs: Sequence[Sequence[int]], option_ids: torch.Tensor, p: int, pad_id: int, device
 ) -> torch.Tensor:
     """(B, K) ``option_logits`` of token lists that share their first ``p`` tokens, the prefix run once."""
-
     prefix, own, mask = _split_ids(seqs, p, pad_id, device)
     _, h = shared_pass(model, prefix, own, mask, 0, len(decoder_layers(model)), final=True)  # (B, S, H)
     return answer_logits(model, h, mask, option_ids)
@@ -192,7 +187,6 @@ def shared_top_logits(
 ) -> torch.Tensor:
     """(B, K) option logits from cached hidden states h_N (T_i, H) whose first ``p`` positions hold the
     same tokens: layers split..L−1 on the first row's p states once, then on each row's own states."""
-
     prefix = rows[0][:p].to(device)[None]  # (1, P, H)
     own, mask = pad_hidden([r[p:] for r in rows], device)  # (B, S, H), (B, S)
     _, h = shared_pass(model, prefix, own, mask, split, len(decoder_layers(model)), final=True)  # (B, S, H)
