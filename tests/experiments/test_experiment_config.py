@@ -114,7 +114,8 @@ def test_diff_keys_and_model_resolution(tmp_path):
     assert resolve_model("no-such-org/no-such-model-xyz", None) == ("no-such-org/no-such-model-xyz", None)
 
 
-def test_cli_plan_accepts_options_before_and_after_overrides(capsys, tmp_path):
+def test_cli_plan_accepts_options_before_and_after_overrides(capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # the default --out, runs/experiments/<name>, is then this test's own
     assert main(["experiment", "smoke", "--plan", "--out", str(tmp_path / "o"), "methods.seeds=[0]"]) == 0
     out = capsys.readouterr().out
     assert "train/ua-l0-s0" in out and "train/ua-l0-s1" not in out and "a-priori estimate" in out
@@ -137,7 +138,8 @@ def test_bad_family_or_missing_model_fails_before_the_run_folder_is_claimed(tmp_
     assert not out.exists()  # nothing claimed: the fixed command may use the same --out
 
 
-def test_plan_costs_row_follows_the_dtype_auto_resolves_to(monkeypatch, capsys):
+def test_plan_costs_row_follows_the_dtype_auto_resolves_to(monkeypatch, capsys, tmp_path):
+    monkeypatch.chdir(tmp_path)  # not a checkout whose runs/experiments/quick holds a finished run
     import cofine.scoring.device as device
     from cofine.experiments.sweep import A_PRIORI_COSTS, a_priori_row
 
