@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from cofine.config import get_dotted, load_config, to_dict
+from cofine.config import get_dotted, load_config, merge_dicts, to_dict
 from cofine.errors import CofineError
 
 DATA_DISTRIBUTIONS = ("babyai", "textworld")  # data.distribution: the domain of every split
@@ -256,12 +256,9 @@ def defining_dict(cfg: ExperimentConfig) -> dict:
 def strip_non_defining(config: dict) -> dict:
     """``config`` (a resolved config as a dict, e.g. one saved by an older version) less the keys that
     may change between invocations on one run folder."""
+    # a key added after the run was saved held its default in that run (data.distribution, share_prefix, ...)
+    config = merge_dicts(to_dict(ExperimentConfig()), config)
     d = {k: (dict(v) if isinstance(v, dict) else v) for k, v in config.items() if k not in FREE_SECTIONS}
-    # keys added later, with the value that every run saved before them had
-    d.setdefault("share_prefix", False)
-    if isinstance(d.get("data"), dict):
-        d["data"].setdefault("distribution", "babyai")
-        d["data"].setdefault("expert", "bot")
     for k in ANALYSIS_ONLY_EVAL_KEYS:
         d.get("eval", {}).pop(k, None)
     return d
