@@ -10,3 +10,9 @@ ACTIONS: tuple[str, ...] = (
 )
 NUM_ACTIONS = len(ACTIONS)
 OPTION_TEXTS: tuple[str, ...] = tuple(str(i) for i in range(NUM_ACTIONS))  # "0".."5"
+
+# whose actions label a BabyAI scenario's steps: minigrid's BabyAIBot (the paper's expert, the default) or
+# the exact shortest-plan expert (cofine.envs.optimal); kept here so that light modules (the experiment
+# config and sweep) can name them without importing the environments
+EXPERTS: tuple[str, ...] = ("bot", "optimal")
+DEFAULT_EXPERT = EXPERTS[0]

@@ -107,4 +107,4 @@ def test_data_generate_expert_flag(tmp_path, capsys) -> None:
     bad = tmp_path / "x.jsonl"
     assert main([*argv[:-1], str(bad), "--expert", "oracle"]) == 2
     err = capsys.readouterr().err
-    assert "cofine: error:" in err and "--expert optimal" in err and not bad.exists()
+    assert "cofine: error: --expert: unknown expert 'oracle'; choose bot or optimal" in err and not bad.exists()

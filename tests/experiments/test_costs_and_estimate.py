@@ -59,6 +59,13 @@ def test_a_bad_cost_table_is_an_error_naming_the_file_and_row(tmp_path):
     bad.write_text("cpu-x: 1\n")
     with pytest.raises(CofineError, match="no 'rows' mapping"):
         load_costs(bad)
+    bad.write_text("rows:\n  cpu-x: {prompt: 0.1, prompt_top: 0.05, example: 1, example_top: 1, scenario: 0}\n"
+                   "share_prefix: {prompt_scale: 0.5}\n")
+    table = load_costs(bad)  # one read gives every block; a missing factor is 1 (or TextWorld's default)
+    assert table.rows == {"cpu-x": {"prompt": 0.1, "prompt_top": 0.05, "example": 1.0, "example_top": 1.0,
+                                    "scenario": 0.0}}
+    assert table.share_prefix == {"prompt": 0.5, "prompt_top": 1.0}
+    assert table.textworld == {"prompt_scale": 2.0, "game": 12.0, "cached_game": 0.4}
 
 
 @pytest.mark.parametrize("bf16, avx512, row", [(True, True, "cpu-bf16"), (False, True, "cpu-fp32"),

@@ -15,12 +15,12 @@ from cofine.experiments import load_experiment_config, plan_subruns
 from cofine.experiments.stages import train_overrides
 from cofine.experiments.sweep import (
     A_PRIORI_COSTS,
+    COSTS,
     EXPERT,
     LABEL_TAGS,
     Group,
     Model,
     a_priori_seconds,
-    share_prefix_costs,
 )
 
 FEW = ["methods.seeds=[0]", "methods.cofine_lambdas=[0.1]", "methods.ui=false"]
@@ -70,7 +70,7 @@ def test_share_prefix_cannot_be_set_per_training_run():
 
 
 def test_the_estimate_scales_the_prompt_costs_by_the_measured_factors_only():
-    factors = share_prefix_costs()
+    factors = COSTS.share_prefix
     assert 0 < factors["prompt"] < 1 and 0 < factors["prompt_top"] <= 1
     costs = A_PRIORI_COSTS["cpu-fp32-avx2"]
     steps = {"train": 8.0, "cal": 8.0, "val": 8.0, "ood": 8.0}

@@ -8,6 +8,7 @@ import time
 from collections import defaultdict
 from pathlib import Path
 
+from cofine.actions import DEFAULT_EXPERT
 from cofine.errors import CofineError
 
 
@@ -31,7 +32,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    "textworld: challenges, e.g. cooking,treasure,simple (default: all three)")
     g.add_argument("--workers", default="2", help="worker processes (default 2)")
     g.add_argument("--horizon-cap", default="64", help="longest accepted plan (default 64)")
-    g.add_argument("--expert", default="bot",
+    g.add_argument("--expert", default=DEFAULT_EXPERT,
                    help="whose actions label the steps: bot (BabyAIBot, default) or optimal (the exact "
                    "shortest-plan expert; every step records the optimal set O(t) either way); babyai/minicity")
     g.add_argument("--out", required=True, metavar="FILE", help="JSON Lines file to write")
@@ -60,12 +61,15 @@ def run_generate(args: argparse.Namespace) -> int:
     from cofine.io import atomic_files, dump_jsonl, sha256_file, to_json, versions
 
     if args.distribution == "textworld":
-        if args.expert != "bot":
+        if args.expert != DEFAULT_EXPERT:
             raise CofineError("--expert is for babyai and minicity; textworld games are labelled by their own "
                               "walkthrough, drop --expert")
         return run_generate_textworld(args)
     dist = check_distribution(args.distribution)
-    expert = check_expert(args.expert)
+    try:
+        expert = check_expert(args.expert)
+    except CofineError as err:
+        raise CofineError(f"--expert: {err}") from None
     n = _split_size(args, DEFAULT_SIZES[dist], "scenarios")
     families = check_families(args.families.split(",") if args.families is not None else None)
     seed, workers, cap, out = _generation_args(args)

@@ -28,7 +28,7 @@ from collections.abc import Iterator, Sequence
 from tqdm import tqdm
 
 from cofine.actions import ACTIONS
-from cofine.envs.dataset_file import EXPERTS, SCHEMA, check_record, read_dataset  # noqa: F401  (the one reader)
+from cofine.envs.dataset_file import DEFAULT_EXPERT, EXPERTS, SCHEMA, check_record, read_dataset  # noqa: F401  (the one reader)
 from cofine.envs.expert import PlanRejected, make_env, replay, solve
 from cofine.envs.levels import FAMILIES
 from cofine.envs.objects import DISTRIBUTIONS, check_distribution
@@ -72,7 +72,7 @@ def check_families(families: Sequence[str] | None) -> tuple[str, ...]:
 def check_expert(expert: str) -> str:
     """``expert`` if it is one of :data:`EXPERTS`, else a one-line CofineError."""
     if expert not in EXPERTS:
-        raise CofineError(f"unknown expert {expert!r}; choose {' or '.join(EXPERTS)} (e.g. --expert optimal)")
+        raise CofineError(f"unknown expert {expert!r}; choose {' or '.join(EXPERTS)}")
     return expert
 
 
@@ -137,7 +137,7 @@ def generate_dataset(
     workers: int = 2,
     horizon_cap: int = 64,
     progress: bool = True,
-    expert: str = "bot",
+    expert: str = DEFAULT_EXPERT,
 ) -> tuple[list[dict], dict]:
     """Generate ``n`` scenario records of one split; returns ``(records, stats)``.
 

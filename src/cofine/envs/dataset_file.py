@@ -16,7 +16,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from cofine.actions import NUM_ACTIONS
+from cofine.actions import DEFAULT_EXPERT, EXPERTS, NUM_ACTIONS
 from cofine.envs.levels import FAMILIES
 from cofine.envs.objects import DISTRIBUTIONS
 from cofine.envs.registry import env_id
@@ -25,7 +25,6 @@ from cofine.io import check_unique_scenario, iter_jsonl, read_json_object, sha25
 
 SCHEMA = 2
 READ_SCHEMAS = (1, 2)  # schema 1: no optimal sets
-EXPERTS: tuple[str, ...] = ("bot", "optimal")  # whose actions label the steps (schema 2 records both O(t))
 META_KIND = "cofine-dataset-meta"
 FIX = "regenerate it with `cofine data generate`"
 REQUIRED = ("id", "distribution", "family", "mission", "env_id", "seed", "horizon", "actions", "steps")
@@ -63,7 +62,7 @@ def _check_optimal(rec: dict, where: str) -> None:
     expert, bot_h, h = rec.get("expert"), rec.get("bot_horizon"), rec["horizon"]
     if expert not in EXPERTS:
         raise CofineError(f"{where}: 'expert' must be one of {', '.join(EXPERTS)}, got {expert!r}; {FIX}")
-    if not _is_int(bot_h) or bot_h < h or (expert == "bot" and bot_h != h):
+    if not _is_int(bot_h) or bot_h < h or (expert == DEFAULT_EXPERT and bot_h != h):
         raise CofineError(f"{where}: 'bot_horizon' {bot_h!r} must be an integer, the bot plan's length "
                           f"(= horizon {h} for expert bot, >= it for expert optimal); {FIX}")
     for t, (step, a) in enumerate(zip(rec["steps"], rec["actions"], strict=True)):

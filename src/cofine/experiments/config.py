@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from cofine.actions import DEFAULT_EXPERT
 from cofine.config import get_dotted, load_config, merge_dicts, to_dict
 from cofine.errors import CofineError
 
@@ -39,7 +40,7 @@ class DataSection:
     n_cal_train: int | None = None
     # babyai: whose actions the scenarios follow and label: "bot" (minigrid's BabyAIBot, the paper's
     # expert) or "optimal" (the exact shortest-plan expert, cofine.envs.optimal); both record O(t)
-    expert: str = "bot"
+    expert: str = DEFAULT_EXPERT
 
 
 @dataclass
@@ -200,7 +201,7 @@ def _validate(cfg: ExperimentConfig) -> ExperimentConfig:
         check_expert(d.expert)
     except CofineError as err:
         raise CofineError(f"data.expert: {err}") from None
-    if d.expert != "bot" and d.distribution == "textworld":
+    if d.expert != DEFAULT_EXPERT and d.distribution == "textworld":
         raise CofineError("data.expert applies to babyai only (a TextWorld game's walkthrough is its expert); "
                           "remove data.expert or set data.distribution: babyai")
     if d.families is not None:

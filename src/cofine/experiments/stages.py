@@ -18,6 +18,7 @@ import math
 from pathlib import Path
 from typing import Any
 
+from cofine.actions import DEFAULT_EXPERT
 from cofine.config import as_overrides, flatten_dict
 from cofine.errors import CofineError
 from cofine.experiments.config import ExperimentConfig, train_value
@@ -144,7 +145,7 @@ class RealStages:
             return sum(len(line["steps"]) for line in lines) / len(lines)
         records, _ = generate_dataset(s["distribution"], s["split"], min(s["n"], PLAN_SAMPLE), seed=s["seed"],
                                       families=s["families"], workers=1, horizon_cap=s["horizon_cap"], progress=False,
-                                      expert=s.get("expert", "bot"))
+                                      expert=s.get("expert", DEFAULT_EXPERT))
         return sum(len(r["actions"]) for r in records) / len(records)
 
     def train_examples(self, spec: dict, out: Path, steps: float) -> tuple[int, int]:
@@ -209,7 +210,7 @@ class RealStages:
             workers=self.runtime["workers"],
             horizon_cap=s["horizon_cap"],
             progress=self.runtime["progress"],
-            expert=s.get("expert", "bot"),
+            expert=s.get("expert", DEFAULT_EXPERT),
         )
         write_jsonl(path, records)
         return {"path": str(path.relative_to(out)), "n": len(records), "stats": stats}

@@ -26,6 +26,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
+from cofine.actions import DEFAULT_EXPERT
 from cofine.errors import CofineError
 from cofine.experiments.config import ExperimentConfig, RuntimeSection, train_value
 from cofine.io import atomic_write_json, disk_full_means, read_json_object
@@ -175,7 +176,7 @@ def _data_spec(cfg: ExperimentConfig, split: str) -> dict[str, Any]:
                 "horizon_cap": d.horizon_cap}
     spec = {"distribution": "minicity" if split == "ood" else "babyai", "split": "val" if split == "ood" else split,
             "n": n, "seed": d.seed, "families": d.families, "horizon_cap": d.horizon_cap}
-    if d.expert != "bot":  # only then: the bot's specs (and so its done-markers) stay as they were
+    if d.expert != DEFAULT_EXPERT:  # only then: the bot's specs (and so its done-markers) stay as they were
         spec["expert"] = d.expert
     return spec
 
@@ -229,12 +230,26 @@ COSTS_FILE = Path(__file__).with_name("costs.yaml")
 COST_UNITS = ("prompt", "prompt_top", "example", "example_top", "scenario")
 
 
-def load_costs(path: Path = COSTS_FILE) -> tuple[dict[str, dict[str, float]], dict[str, dict[str, str]]]:
-    """The a-priori cost table (``costs.yaml``): seconds per unit of every row, and each row's provenance
-    (CPU, date, the run it was measured on). Only ``--plan`` and the run's opening estimate use it."""
+@dataclass(frozen=True)
+class CostTable:
+    """``costs.yaml``, read once: seconds per unit of every row and each row's provenance (CPU, date, the
+    run it was measured on); TextWorld's factors ``prompt_scale`` (its prompts against the rows' focus
+    prompts), ``game`` and ``cached_game`` (seconds to make a game, to read one from the game cache); and
+    ``share_prefix``'s factors on the ``prompt`` and ``prompt_top`` costs. Only ``--plan`` and the run's
+    opening estimate use it."""
+
+    rows: dict[str, dict[str, float]]
+    provenance: dict[str, dict[str, str]]
+    textworld: dict[str, float]
+    share_prefix: dict[str, float]
+
+
+def load_costs(path: Path = COSTS_FILE) -> CostTable:
+    """The a-priori cost table in ``path``; a CofineError naming the file and the row when it is malformed."""
     from cofine.config import read_yaml_mapping
 
-    rows = read_yaml_mapping(path, "src/cofine/experiments/costs.yaml").get("rows")
+    table = read_yaml_mapping(path, "src/cofine/experiments/costs.yaml")
+    rows = table.get("rows")
     if not isinstance(rows, dict) or not rows:
         raise CofineError(f"{path}: no 'rows' mapping of a-priori costs; restore the file from the package")
     costs, provenance = {}, {}
@@ -244,27 +259,18 @@ def load_costs(path: Path = COSTS_FILE) -> tuple[dict[str, dict[str, float]], di
             raise CofineError(f"{path}: row {name!r} needs a number >= 0 for each of {', '.join(COST_UNITS)}")
         costs[name] = {k: float(v) for k, v in units.items()}
         provenance[name] = {k: str(v) for k, v in (row.get("provenance") or {}).items()}
-    return costs, provenance
+    tw = table.get("textworld") or {}
+    sp = table.get("share_prefix") or {}
+    return CostTable(
+        rows=costs,
+        provenance=provenance,
+        textworld={k: float(tw.get(k, d)) for k, d in (("prompt_scale", 2.0), ("game", 12.0), ("cached_game", 0.4))},
+        share_prefix={unit: float(sp.get(f"{unit}_scale", 1.0)) for unit in ("prompt", "prompt_top")},
+    )
 
 
-A_PRIORI_COSTS, A_PRIORI_PROVENANCE = load_costs()
-
-
-def textworld_costs(path: Path = COSTS_FILE) -> dict[str, float]:
-    """The TextWorld factors of ``costs.yaml``: ``prompt_scale`` (its prompts against the rows' focus
-    prompts), ``game`` and ``cached_game`` (seconds to make a game, to read one from the game cache)."""
-    from cofine.config import read_yaml_mapping
-
-    tw = read_yaml_mapping(path, "src/cofine/experiments/costs.yaml").get("textworld") or {}
-    return {k: float(tw.get(k, d)) for k, d in (("prompt_scale", 2.0), ("game", 12.0), ("cached_game", 0.4))}
-
-
-def share_prefix_costs(path: Path = COSTS_FILE) -> dict[str, float]:
-    """The factors of ``costs.yaml``'s ``share_prefix`` block on the ``prompt`` and ``prompt_top`` costs."""
-    from cofine.config import read_yaml_mapping
-
-    sp = read_yaml_mapping(path, "src/cofine/experiments/costs.yaml").get("share_prefix") or {}
-    return {unit: float(sp.get(f"{unit}_scale", 1.0)) for unit in ("prompt", "prompt_top")}
+COSTS = load_costs()
+A_PRIORI_COSTS, A_PRIORI_PROVENANCE = COSTS.rows, COSTS.provenance
 
 
 def a_priori_seconds(subrun: SubRun, cfg: ExperimentConfig, costs: dict[str, float], steps: dict[str, float],
@@ -273,7 +279,7 @@ def a_priori_seconds(subrun: SubRun, cfg: ExperimentConfig, costs: dict[str, flo
     data split, measured by ``Stages.mean_steps``); ``--plan`` only, the sweep's ETA is measured."""
     top = train_value(cfg, "lora.top_layers") is not None
     if cfg.data.distribution == "textworld":  # longer prompts; games take seconds to make unless cached
-        tw = textworld_costs()
+        tw = COSTS.textworld
         costs = {k: v * (tw["prompt_scale"] if k.startswith(("prompt", "example")) else 1.0)
                  for k, v in costs.items()}
         if subrun.kind == "data" and "distribution" in subrun.spec:
@@ -283,7 +289,7 @@ def a_priori_seconds(subrun: SubRun, cfg: ExperimentConfig, costs: dict[str, flo
             cached = cached_games(s["split"], s["n"], s["seed"], s["families"])
             return cached * tw["cached_game"] + (s["n"] - cached) * tw["game"]
     if cfg.share_prefix:  # fewer tokens run: the measured factors, not the token counts
-        costs = {**costs, **{unit: costs[unit] * f for unit, f in share_prefix_costs().items()}}
+        costs = {**costs, **{unit: costs[unit] * f for unit, f in COSTS.share_prefix.items()}}
     prompt = costs["prompt_top" if top else "prompt"]
     if subrun.kind == "data":
         if "prefix_of" in subrun.spec:
