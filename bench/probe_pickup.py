@@ -9,7 +9,11 @@ and val prompts (nothing is run through the model), and fits multinomial logisti
 - ``last``: h_N at the answer position (the last token, where the LM head reads the choice), and
 - ``mean``: h_N averaged over the prompt's tokens,
 
-then prints their per-action recall on ``val``, each with class-balanced weights and without. Beside
+then prints their per-action recall on ``val``, each with class-balanced weights and without. With
+``--adapter`` (a run's fine-tuned top layers, e.g. ``RUN/runs/ua-l0-s0/adapter``) the features are instead
+h_L, the adapted layers' output after the final norm, run here on the cached h_N, and the adapter's own
+first choice is printed beside the probes: a probe on h_L that finds "pick up" where the adapter's
+option logits miss it says the fine-tuned state holds it and the readout does not use it. Beside
 them: the rule the ``focus`` prompt's text decides ("pick up" when a mission object is in front and
 nothing is carried), and the share of each action among the expert's steps. A probe that finds
 "pick up" where the fine-tuned model misses it says the state holds it and the top layers do not learn to
@@ -17,6 +21,7 @@ read it (class frequency, the training budget); a probe that misses it too says 
 does not hold it at layer N.
 
     python bench/probe_pickup.py runs/experiments/quick [--epochs 300] [--seed 0]
+    python bench/probe_pickup.py runs/experiments/quick --adapter runs/experiments/quick/runs/ua-l0-s0/adapter
 
 Needs the run's data/prefix-train and score/pretrained sub-runs done (they fill the cache).
 """
@@ -36,8 +41,9 @@ from cofine.errors import CofineError
 from cofine.experiments.config import ExperimentConfig
 from cofine.experiments.stages import PREFIX_DIR, split_episodes
 from cofine.scoring import encode_prompts, load_model
-from cofine.scoring.layers import split_of
-from cofine.scoring.prefix import open_prefix_cache
+from cofine.scoring.layers import pad_hidden, split_of
+from cofine.scoring.options import answer_logits
+from cofine.scoring.prefix import open_prefix_cache, top_hidden
 
 PICKUP = ACTIONS.index("pick up object")
 IN_FRONT = re.compile(r"In front: ([^.]*)\.")
@@ -45,20 +51,39 @@ MISSION = re.compile(r"Mission objects: ([^.]*)\.")
 CARRYING = re.compile(r"Carrying: ([^.]*)\.")
 
 
-def features(run: Path, split: str, cfg: dict, loaded, n_split: int) -> tuple[np.ndarray, np.ndarray, list, list]:
-    """(last, mean) h_N features (S, H) of every step of ``split``, the expert's actions (S,) and prompts."""
+def features(run: Path, split: str, cfg: dict, loaded, n_split: int, tuned: bool,
+             batch: int = 16) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None, list]:
+    """(last, mean) features (S, H) of every step of ``split``, the expert's actions (S,), the adapter's first
+    choices (S,) or None, and the prompts. The features are the cached h_N, or with ``tuned`` h_L of the
+    adapted top layers run on it."""
     episodes = split_episodes(run / "data" / f"{split}.jsonl", cfg["style"])
     prompts = [s.prompt for e in episodes for s in e.steps]
     answers = np.array([s.answer for e in episodes for s in e.steps])
     seqs = encode_prompts(loaded.tokenizer, prompts, loaded.answer_prefix)
     cache = open_prefix_cache(loaded, n_split, run / PREFIX_DIR)
-    missing = sum(cache.get(s) is None for s in seqs)
+    rows = [cache.get(s) for s in seqs]
+    missing = sum(r is None for r in rows)
     if missing:
         raise CofineError(f"{missing} of the {len(seqs)} {split} prompts are not in {run / PREFIX_DIR}; let the run's "
                           "data/prefix-train and score/pretrained sub-runs finish first")
-    last = np.stack([cache.get(s)[-1].float().numpy() for s in seqs])  # (S, H)
-    mean = np.stack([cache.get(s).float().mean(0).numpy() for s in seqs])  # (S, H)
-    return last, mean, answers, prompts
+    if not tuned:
+        last = np.stack([r[-1].float().numpy() for r in rows])  # (S, H)
+        mean = np.stack([r.float().mean(0).numpy() for r in rows])  # (S, H)
+        return last, mean, answers, None, prompts
+    last, mean, first = [None] * len(rows), [None] * len(rows), np.zeros(len(rows), dtype=np.int64)
+    order = sorted(range(len(rows)), key=lambda i: rows[i].shape[0])  # similar lengths pad little
+    with torch.no_grad():
+        for at in range(0, len(order), batch):
+            idx = order[at: at + batch]
+            hidden, mask = pad_hidden([rows[i] for i in idx], loaded.device)  # (B, T, H), (B, T)
+            h = top_hidden(loaded.model, hidden.to(loaded.dtype), mask, n_split)  # (B, T, H) after the final norm
+            choice = answer_logits(loaded.model, h, mask, loaded.option_ids).argmax(1)  # (B,)
+            for j, i in enumerate(idx):
+                n = int(mask[j].sum())
+                last[i] = h[j, n - 1].float().numpy()
+                mean[i] = h[j, :n].float().mean(0).numpy()
+                first[i] = int(choice[j])
+    return np.stack(last), np.stack(mean), answers, first, prompts
 
 
 def fit_probe(x: np.ndarray, y: np.ndarray, balanced: bool, epochs: int, seed: int) -> torch.nn.Linear:
@@ -104,6 +129,8 @@ def main(argv: list[str]) -> int:
     ap.add_argument("run", type=Path, help="an experiment folder with lora.top_layers (e.g. runs/experiments/quick)")
     ap.add_argument("--epochs", type=int, default=300, help="LBFGS iterations")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--adapter", type=Path, default=None,
+                    help="a fine-tuned top-layer adapter of this run: probe its output h_L instead of h_N")
     args = ap.parse_args(argv)
     import yaml
 
@@ -116,17 +143,24 @@ def main(argv: list[str]) -> int:
         raise CofineError(f"{args.run} was run without train.lora.top_layers, so it caches no activations; "
                           "pass a run of quick or cpu")
     torch.set_num_threads(2)
-    loaded = load_model(cfg.get("model") or ExperimentConfig.model, dtype=cfg.get("dtype"))
+    adapter = str(args.adapter) if args.adapter is not None else None
+    loaded = load_model(cfg.get("model") or ExperimentConfig.model, adapter=adapter, dtype=cfg.get("dtype"))
     n_split = split_of(loaded.model, top)
-    tr_last, tr_mean, y_tr, _ = features(args.run, "train", cfg, loaded, n_split)
-    va_last, va_mean, y_va, va_prompts = features(args.run, "val", cfg, loaded, n_split)
-    print(f"{args.run}: h_{n_split} (input of layer {n_split} of {n_split + top}), {len(y_tr)} train / {len(y_va)} "
-          f"val steps, {tr_last.shape[1]} dims")
+    tuned = adapter is not None
+    tr_last, tr_mean, y_tr, _, _ = features(args.run, "train", cfg, loaded, n_split, tuned)
+    va_last, va_mean, y_va, va_first, va_prompts = features(args.run, "val", cfg, loaded, n_split, tuned)
+    state = f"h_{n_split + top} (output of the adapted layers {n_split}..{n_split + top - 1}, {adapter})" if tuned \
+        else f"h_{n_split} (input of layer {n_split} of {n_split + top})"
+    name_of = f"h_{n_split + top}" if tuned else f"h_{n_split}"
+    print(f"{args.run}: {state}, {len(y_tr)} train / {len(y_va)} val steps, {tr_last.shape[1]} dims")
     head = "| | " + " | ".join(ACTIONS) + " | top-1 |"
     print(head)
     print("|" + "---|" * (NUM_ACTIONS + 2))
     share = np.bincount(y_va, minlength=NUM_ACTIONS) / len(y_va)
     print("| val share of the expert's steps | " + " | ".join(f"{s:6.1%}" for s in share) + " | |")
+    if va_first is not None:
+        print("| the adapter's own first choice | " + " | ".join(recall(va_first, y_va))
+              + f" | {(va_first == y_va).mean():.1%} |")
     for name, (xtr, xva) in {"last": (tr_last, va_last), "mean": (tr_mean, va_mean)}.items():
         mu, sd = xtr.mean(0), xtr.std(0) + 1e-6
         for balanced in (False, True):
@@ -134,7 +168,7 @@ def main(argv: list[str]) -> int:
             with torch.no_grad():
                 pred = probe(torch.from_numpy((xva - mu) / sd)).argmax(1).numpy()
                 fit = probe(torch.from_numpy((xtr - mu) / sd)).argmax(1).numpy()
-            label = f"probe on h_{n_split} {name}{', balanced' if balanced else ''} (train top-1 {(fit == y_tr).mean():.1%})"
+            label = f"probe on {name_of} {name}{', balanced' if balanced else ''} (train top-1 {(fit == y_tr).mean():.1%})"
             print(f"| {label} | " + " | ".join(recall(pred, y_va)) + f" | {(pred == y_va).mean():.1%} |")
     rule = np.array([text_rule(p) for p in va_prompts])
     hit = rule & (y_va == PICKUP)

@@ -23,6 +23,7 @@ from cofine.envs.optimal import (
     optimal_plan,
     optimal_set,
     pose_tables,
+    tracked_positions,
 )
 from cofine.envs.registry import env_id
 
@@ -202,6 +203,55 @@ def test_codec_restores_the_state_that_later_steps_see() -> None:
                     assert np.array_equal(u.grid.encode(), twin.unwrapped.grid.encode())
                     if t1:
                         break
+
+
+@pytest.mark.parametrize("distribution", ["babyai", "minicity"])
+def test_tracked_positions_equal_minigrids_scan_after_every_drop(distribution: str) -> None:
+    """The search's drop update (read from the codec) gives every description the same obj_poss, in the
+    same order, as minigrid's update_objs_poss (a scan of every cell), and keeps the same obj_set."""
+    rng, drops, moved = random.Random(5), 0, 0
+    for family in ("PickUp", "PickUpThenGoTo", "PutNext"):
+        for eid, seed, _ in _scenarios(distribution, family, 6, start=300):
+            env = gymnasium.make(eid)
+            env.reset(seed=seed)
+            u = env.unwrapped
+            codec = StateCodec(u)
+            for _ in range(60):  # a walk that picks up and drops often
+                a = rng.choice((0, 1, 2, 2, 3, 4))
+                carrying = u.carrying is not None
+                sets = [d.obj_set for d in codec.descs]
+                _, _, term, _, _ = env.step(a)
+                if term:
+                    break
+                if a == 4:
+                    drops += 1
+                    moved += carrying and u.carrying is None
+                    scanned = [list(d.obj_poss) for d in codec.descs]
+                    tracked_positions(codec)
+                    assert [d.obj_poss for d in codec.descs] == scanned, (eid, seed)
+                    assert all(d.obj_set is s for d, s in zip(codec.descs, sets, strict=True))
+    assert drops > 50 and moved > 5  # the walks did drop objects somewhere new
+
+
+@pytest.mark.parametrize("distribution", ["babyai", "minicity"])
+def test_the_snapshot_after_a_move_reads_only_what_a_move_changes(distribution: str) -> None:
+    """after_move (the search's snapshot after a turn or a step forward) equals a full snapshot, on walks
+    that also pick up, drop and toggle between the moves."""
+    rng, moves = random.Random(8), 0
+    for family in FAMILIES:
+        for eid, seed, _ in _scenarios(distribution, family, 4, start=400):
+            env = gymnasium.make(eid)
+            env.reset(seed=seed)
+            codec = StateCodec(env.unwrapped)
+            for _ in range(60):
+                a, before = rng.randrange(6), codec.snapshot()
+                _, _, term, _, _ = env.step(a)
+                if term:
+                    break
+                if a in (0, 1, 2):
+                    moves += 1
+                    assert codec.after_move(before) == codec.snapshot(), (eid, seed, a)
+    assert moves > 200
 
 
 def test_lower_bound_never_exceeds_the_true_distance() -> None:

@@ -82,8 +82,10 @@ def _label(eid: str, seed: int, actions: list[int], steps: list[dict], env, expe
     search = make_env(eid, "search").unwrapped
     search.reset(seed=seed)
     if expert == "optimal":
-        actions, sets = optimal_plan(search, upper=len(actions))
-        env, steps = replay(eid, seed, actions)
+        plan, sets = optimal_plan(search, upper=len(actions))
+        if plan != actions:  # the same plan replays to the same percepts: only another one is replayed
+            actions = plan
+            env, steps = replay(eid, seed, actions)
     else:
         sets = label_plan(search, actions)
     for step, o in zip(steps, sets, strict=True):

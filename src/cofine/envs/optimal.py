@@ -10,7 +10,9 @@ How (exact, not a heuristic planner):
 - **Breadth-first search over env states.** Every transition runs the level's own ``step`` (BabyAILevel →
   RoomGridLevel → MiniGridEnv: movement, pick-up, drop, toggle, the verifier); only the observation
   (``gen_obs``, a pure function of the state that no transition reads) is skipped while searching, which
-  makes a step ~30× cheaper. The state is restored in place before each transition.
+  makes a step ~30× cheaper. The state is restored in place before each transition, only in the parts
+  that differ from the state the level is in; a turn or a step forward re-reads only the pose and the
+  verifier's flags, and a drop updates the descriptions from the state key instead of a scan of the grid.
 - **A complete state key** (:class:`StateCodec`): agent position and direction, the carried object, where
   every object is (cell, carried or gone: a toggled box disappears), every door's open/locked flags, and the
   verifier's whole state: per instruction node its progress flags (``a_done``/``b_done``, ``preCarrying``,
@@ -57,6 +59,7 @@ from cofine.errors import CofineError
 TIE_ORDER: tuple[int, ...] = (2, 0, 1, 3, 4, 5)
 _DIRS = ((1, 0), (0, 1), (-1, 0), (0, -1))  # minigrid's DIR_TO_VEC: right, down, left, up
 INF = 10**6
+_MOVES = (0, 1, 2)  # turn left, turn right, go forward: only the pose and the verifier's flags change
 
 
 # Attributes of minigrid's verifier objects that the state key covers (any other is an error).
@@ -222,6 +225,16 @@ class StateCodec:
         descs = tuple(descs)
         pos = u.agent_pos
         return (int(pos[0]), int(pos[1]), int(u.agent_dir), ref(carrying), tuple(where), doors, nodes, descs)
+
+    def after_move(self, s: tuple) -> tuple:
+        """The snapshot after a turn or a step forward from snapshot ``s``: :meth:`snapshot`'s value, read in
+        part. Such an action changes the agent's pose and, through ``verify``, the instruction nodes' flags;
+        no object, door or description changes (minigrid moves objects only on pick-up, drop and toggle,
+        and updates descriptions only on a drop), so those parts are ``s``'s own."""
+        u = self.u
+        nodes = tuple(tuple(self._value(getattr(n, k)) for k in keys) for n, keys in self.node_keys)
+        pos = u.agent_pos
+        return (int(pos[0]), int(pos[1]), int(u.agent_dir), s[3], s[4], s[5], nodes, s[7])
 
     def _value(self, v: Any) -> Any:
         if v is None or isinstance(v, (bool, str, int)):
@@ -426,16 +439,33 @@ def _putnext_bound(b: _Bound, put: PutNextInstr) -> int:
 # -- the search -------------------------------------------------------------------------------------------
 class _NoObs:
     """Within the block, ``u.gen_obs`` returns None (an instance attribute shadows the method): the
-    observation is the agent's view, a pure function of the state that no transition reads."""
+    observation is the agent's view, a pure function of the state that no transition reads. And a drop's
+    ``u.update_objs_poss`` reads the tracked objects' cells from ``codec`` instead of scanning the grid
+    (:func:`tracked_positions`, the same lists as minigrid's)."""
 
-    def __init__(self, u: Any):
-        self.u = u
+    def __init__(self, u: Any, codec: StateCodec | None = None):
+        self.u, self.codec = u, codec
 
     def __enter__(self) -> None:
         self.u.gen_obs = lambda *a, **k: None
+        if self.codec is not None:
+            self.u.update_objs_poss = lambda instr=None: tracked_positions(self.codec)
 
     def __exit__(self, *exc: object) -> None:
         del self.u.gen_obs
+        if self.codec is not None:
+            del self.u.update_objs_poss
+
+
+def tracked_positions(codec: StateCodec) -> None:
+    """What minigrid's ``update_objs_poss`` does after a drop, without its scan of every cell: each object
+    description keeps tracking the same objects (``find_matching_objs(use_location=False)``) and lists
+    the cells of those still on the grid, in the scan's order (x, then y), as a new ``obj_poss`` list."""
+    width = codec.width
+    for desc in codec.descs:
+        cells = [codec._cell(o) for o in desc.obj_set
+                 if (desc.type is None or o.type == desc.type) and (desc.color is None or o.color == desc.color)]
+        desc.obj_poss = sorted((c % width, c // width) for c in cells if c >= 0)
 
 
 class OptimalExpert:
@@ -459,6 +489,7 @@ class OptimalExpert:
         self.bounds: dict[tuple, int] = {}  # state -> h
         self.expanded = 0  # states expanded by all searches so far (the cost)
         self.searches = 0
+        self.now: tuple | None = None  # the snapshot the level is in while searching (None: unknown)
 
     def optimal_set(self, upper: int = 64, lower: int = 1) -> OptimalSet:
         """d(s) and O(s) of the env's current state s. ``upper``: a bound U ≥ d(s) (e.g. the remaining
@@ -469,14 +500,14 @@ class OptimalExpert:
         actions). ``prune=False`` (the reference the tests compare against) searches once, to U, without
         the lower bound. Raises :class:`SearchError` if no plan of at most ``upper`` actions exists."""
         codec, u = self.codec, self.u
-        root = codec.snapshot()
+        root = self.now = codec.snapshot()
         hit = self.cache.get(root)
         if hit is not None:
             return OptimalSet(hit[0], _bits(hit[1]), 0)
         step_count = u.step_count
         before = self.expanded
         try:
-            with _NoObs(u):
+            with _NoObs(u, codec):
                 bound = max(lower, self._h(root)) if self.prune else upper
                 while bound <= upper:
                     skip = self._search(root, bound)
@@ -485,7 +516,8 @@ class OptimalExpert:
                         return OptimalSet(d, _bits(mask), self.expanded - before)
                     bound = skip  # every bound below the least pruned g + h searches the same states
         finally:
-            codec.restore(root)
+            codec.restore(root)  # all of it: robust to whatever interrupted the search
+            self.now = None  # the caller steps the level next
             u.step_count = step_count
         raise SearchError(f"no plan of at most {upper} actions from this state (mission {u.mission!r})",
                           self.expanded - before)
@@ -538,20 +570,22 @@ class OptimalExpert:
         if out is None:
             codec, u = self.codec, self.u
             out = []
-            now = None  # the snapshot the level is in (None: unknown, restore it all)
+            now = self.now  # the snapshot the level is in (None: unknown, restore it all)
             for a in range(NUM_ACTIONS):
                 codec.restore(state, now)
                 u.step_count = 0  # never truncated while searching
                 _, reward, terminated, _, _ = u.step(a)
-                now = None if terminated else codec.snapshot()
+                now = None if terminated else codec.after_move(state) if a in _MOVES else codec.snapshot()
                 out.append((_SUCCESS if reward > 0 else _FAILURE) if terminated else now)
             self.transitions[state] = out
+            self.now = now
         return out
 
     def _h(self, state: tuple) -> int:
         h = self.bounds.get(state)
         if h is None:
-            self.codec.restore(state)
+            self.codec.restore(state, self.now)
+            self.now = state
             h = self.bounds[state] = lower_bound(self.codec, state)
         return h
 
@@ -601,7 +635,8 @@ def optimal_plan(env: Any, upper: int = 64) -> tuple[list[int], list[OptimalSet]
         a = first_choice(o.actions)
         sets.append(o)
         actions.append(a)
-        _, reward, terminated, _, _ = u.step(a)
+        with _NoObs(u):  # the plan's own steps need no observation either
+            _, reward, terminated, _, _ = u.step(a)
         if terminated:
             if reward > 0 and o.length == 1:
                 return actions, sets
@@ -622,5 +657,6 @@ def label_plan(env: Any, actions: list[int]) -> list[OptimalSet]:
         out.append(o)
         # d(s') = d(s) − 1 after an optimal action; after any other, 1 + d(s') > d(s), so d(s') ≥ d(s)
         low = max(1, o.length - 1) if a in o.actions else o.length
-        u.step(a)
+        with _NoObs(u):  # the plan's own steps need no observation either
+            u.step(a)
     return out
