@@ -25,11 +25,14 @@ def _run(script: str, *argv: str) -> subprocess.CompletedProcess:
         ("bench_training.py", ["--model", "/nosuch/model", "--steps", "1"], "model path /nosuch/model does not exist"),
         ("probe_pickup.py", ["{tmp}"], "holds no experiment (no config.yaml)"),
         ("probe_pickup.py", ["{tmp}/plain"], "without train.lora.top_layers, so it caches no activations"),
+        ("probe_pickup.py", ["{tmp}/top", "--adapter", "{tmp}/nosuch"], "nosuch does not exist or is not a folder"),
     ],
 )
 def test_bad_input_is_a_one_line_error(tmp_path, script, argv, message):
     (tmp_path / "plain").mkdir()
     (tmp_path / "plain" / "config.yaml").write_text("model: tiny\ntrain: {}\n")  # a run of every layer
+    (tmp_path / "top").mkdir()
+    (tmp_path / "top" / "config.yaml").write_text("model: tiny\ntrain: {lora: {top_layers: 1}}\n")
     argv = [a.format(tmp=tmp_path) for a in argv]
     out = tmp_path / "out"
     res = _run(script, *argv, *(["--out", str(out)] if script == "bench_learning.py" else []))
