@@ -140,3 +140,44 @@ def test_the_cli_asks_the_run_for_its_estimate(monkeypatch, tmp_path):
 
     assert main(["experiment", "smoke", "--out", str(tmp_path / "run")]) == 130
     assert seen == {"name": "smoke", "estimate": True}
+
+
+def test_measure_times_this_machine_and_scales_the_example_costs_by_the_same_ratio(tmp_path):
+    from cofine.experiments.stages import RealStages
+
+    cfg = load_experiment_config("smoke", ["train.lora.top_layers=1"])
+    subs = plan_subruns(cfg, "tiny")
+    row = A_PRIORI_COSTS["tiny"]
+    costs, what = RealStages(cfg).measure_costs(subs, row)
+    assert costs["prompt"] > 0 and costs["prompt_top"] > 0
+    assert costs["example"] == pytest.approx(row["example"] * costs["prompt"] / row["prompt"])
+    assert costs["example_top"] == pytest.approx(row["example_top"] * costs["prompt_top"] / row["prompt_top"])
+    assert costs["scenario"] == row["scenario"]
+    assert what.startswith("measured here on ") and "prompt_top" in what
+    lines = plan_lines(subs, cfg, CountingStages(), tmp_path / "run", measured=(costs, what))
+    assert lines[-1].startswith("total ~") and what in lines[-1] and "A_PRIORI_COSTS" not in lines[-1]
+    doubled = {**costs, "prompt": 2 * costs["prompt"], "prompt_top": 2 * costs["prompt_top"]}
+    slower = plan_lines(subs, cfg, CountingStages(), tmp_path / "run", measured=(doubled, what))
+    pretrained = next(i for i, s in enumerate(subs) if s.key == "score/pretrained")
+
+    def minutes(line: str) -> float:
+        return float(line.split("~")[1].split(" min")[0])
+
+    assert minutes(slower[pretrained]) == pytest.approx(2 * minutes(lines[pretrained]), abs=0.11)
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["smoke", "--measure"], "--measure goes with --plan"),
+        (["textworld-quick", "--plan", "--measure"], "--measure times BabyAI prompts"),
+    ],
+)
+def test_measure_refuses_what_it_cannot_time(tmp_path, monkeypatch, capsys, argv, message):
+    from cofine.cli.main import main
+
+    monkeypatch.chdir(tmp_path)
+    assert main(["experiment", *argv]) == 2
+    err = capsys.readouterr().err
+    assert "cofine: error:" in err and message in err
+    assert not (tmp_path / "runs").exists()

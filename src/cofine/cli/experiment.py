@@ -27,6 +27,10 @@ def register(subparsers) -> None:
     p.add_argument(
         "--plan", action="store_true", help="print the sub-runs and the a-priori time estimate of those --out does not hold yet, run nothing"
     )
+    p.add_argument(
+        "--measure", action="store_true",
+        help="with --plan: time this machine on a few prompts (about a minute) instead of the a-priori row",
+    )
     p.set_defaults(func=run, parser=p)
 
 
@@ -37,6 +41,7 @@ def _split(args: argparse.Namespace) -> None:
     rest = argparse.ArgumentParser(prog="cofine experiment", add_help=False)
     rest.add_argument("--out")
     rest.add_argument("--plan", action="store_true")
+    rest.add_argument("--measure", action="store_true")
     rest.add_argument("pos", nargs="*")
     ns, unknown = rest.parse_known_intermixed_args(args.items)
     if any(u in ("-h", "--help") for u in unknown):
@@ -51,9 +56,14 @@ def _split(args: argparse.Namespace) -> None:
     args.config, args.overrides = ns.pos[0], ns.pos[1:]
     args.out = ns.out or args.out
     args.plan = ns.plan or args.plan
+    args.measure = ns.measure or args.measure
+    if args.measure and not args.plan:
+        raise CofineError("--measure goes with --plan: it times this machine for the estimate; "
+                          "run `cofine experiment NAME --plan --measure`")
 
 
 def run(args: argparse.Namespace) -> int:
+    from cofine.errors import CofineError
     from cofine.experiments import load_experiment_config, plan_subruns, render_table, run_experiment
     from cofine.scoring.models import resolve_model
 
@@ -75,7 +85,16 @@ def run(args: argparse.Namespace) -> int:
             from cofine.experiments.executors import plan_nodes
 
             nodes = plan_nodes(cfg.runtime.ray_address)
-        print("\n".join(plan_lines(subs, cfg, RealStages(cfg), out, nodes)) + (f" - {note}" if note else ""))
+        stages = RealStages(cfg)
+        measured = None
+        if args.measure:
+            if nodes is not None:
+                raise CofineError("--measure times this machine; a Ray cluster's plan uses the a-priori rows "
+                                  "(drop --measure, or set runtime.backend=local)")
+            from cofine.experiments.sweep import A_PRIORI_COSTS, a_priori_row
+
+            measured = stages.measure_costs(subs, A_PRIORI_COSTS[a_priori_row(cfg)])
+        print("\n".join(plan_lines(subs, cfg, stages, out, nodes, measured)) + (f" - {note}" if note else ""))
         return 0
     parts = ["cofine", "experiment", args.config, *(["--out", args.out] if args.out else []), *args.overrides]
     command = " ".join(shlex.quote(a) for a in parts)

@@ -48,6 +48,7 @@ RESERVED_TRAIN_KEYS = {
 }
 PLAN_SAMPLE = 32  # scenarios per split whose steps --plan counts (the same first ones the sweep generates)
 PLAN_SAMPLE_TEXTWORLD = 6  # TextWorld games are seconds each to make (then cached): fewer for --plan
+PLAN_MEASURE = 3  # cal scenarios whose prompts --plan --measure times (about 25 prompts)
 PREFIX_DIR = "prefix-cache"  # frozen-prefix activations shared by every sub-run (lora.top_layers)
 
 
@@ -147,6 +148,58 @@ class RealStages:
                                       families=s["families"], workers=1, horizon_cap=s["horizon_cap"], progress=False,
                                       expert=s.get("expert", DEFAULT_EXPERT))
         return sum(len(r["actions"]) for r in records) / len(records)
+
+    def measure_costs(self, subruns: list[SubRun], costs: dict[str, float]) -> tuple[dict[str, float], str]:
+        """``--plan --measure``: the cost row ``costs`` with ``prompt`` (the whole model) and, with
+        ``train.lora.top_layers``, ``prompt_top`` (the adapted layers on cached h_N) timed on this machine,
+        on the prompts of the first :data:`PLAN_MEASURE` cal scenarios, with the threads one sub-run gets,
+        after a warm-up; ``share_prefix`` as the run has it. Training is not timed: ``example`` and
+        ``example_top`` are the row's, scaled by the same ratios. Returns the costs and what was measured."""
+        import tempfile
+        import time
+
+        from cofine.envs import generate_dataset
+        from cofine.prompts import episodes_from_records
+        from cofine.scoring import Scorer, load_model
+        from cofine.scoring.layers import split_of
+
+        cal = next(s for s in subruns if s.kind == "data" and s.spec.get("split") == "cal")
+        s = cal.spec
+        if s["distribution"] == "textworld":
+            raise CofineError("--measure times BabyAI prompts; a TextWorld plan uses the a-priori row "
+                              "(drop --measure)")
+        model = next(x.spec for x in subruns if "model" in x.spec)
+        records, _ = generate_dataset(s["distribution"], s["split"], min(s["n"], PLAN_MEASURE), seed=s["seed"],
+                                      families=s["families"], workers=1, horizon_cap=s["horizon_cap"], progress=False,
+                                      expert=s.get("expert", DEFAULT_EXPERT))
+        episodes = episodes_from_records(records, self.cfg.style)
+        n = sum(len(e.steps) for e in episodes)
+        loaded = load_model(model["model"], device=self.runtime["device"], dtype=model["dtype"])
+        share = self.cfg.share_prefix
+        batch = self.runtime["batch_size"]
+
+        def seconds_per_prompt(scorer: Scorer) -> float:
+            t0 = time.perf_counter()
+            scorer.score_episodes(episodes)
+            return (time.perf_counter() - t0) / n
+
+        whole = Scorer(loaded, batch_size=batch, progress=False, share_prefix=share)
+        whole.score_episodes(episodes[:1])  # warm-up: first-call allocations and kernel choices
+        measured = {"prompt": seconds_per_prompt(whole)}
+        top = train_value(self.cfg, "lora.top_layers")
+        if top is not None:
+            with tempfile.TemporaryDirectory(prefix="cofine-measure-") as tmp:
+                cached = Scorer(loaded, batch_size=batch, progress=False, prefix_split=split_of(loaded.model, top),
+                                prefix_dir=tmp, share_prefix=share)
+                cached.score_episodes(episodes)  # fills the cache: the frozen layers once
+                measured["prompt_top"] = seconds_per_prompt(cached)
+        ratio = measured["prompt"] / costs["prompt"]
+        ratio_top = measured["prompt_top"] / costs["prompt_top"] if "prompt_top" in measured else ratio
+        out = {**costs, **measured, "example": costs["example"] * ratio, "example_top": costs["example_top"] * ratio_top}
+        what = ", ".join(f"{k} {v:.3f} s" for k, v in measured.items())
+        threads = self.runtime["threads"] or "torch's default"
+        return out, (f"measured here on {n} prompts of {len(episodes)} cal scenarios, {threads} thread(s) per "
+                     f"sub-run: {what}; training examples scaled from the row by the same ratio ({ratio:.2f}x)")
 
     def train_examples(self, spec: dict, out: Path, steps: float) -> tuple[int, int]:
         """(training examples, δ recalibrations) of a training sub-run, from its resolved TrainConfig and the

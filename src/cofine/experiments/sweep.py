@@ -274,9 +274,11 @@ A_PRIORI_COSTS, A_PRIORI_PROVENANCE = COSTS.rows, COSTS.provenance
 
 
 def a_priori_seconds(subrun: SubRun, cfg: ExperimentConfig, costs: dict[str, float], steps: dict[str, float],
-                     train_examples: Callable[[dict], tuple[int, int]]) -> float:
+                     train_examples: Callable[[dict], tuple[int, int]], measured: bool = False) -> float:
     """A rough cost of one sub-run from :data:`A_PRIORI_COSTS` and ``steps`` (prompts per scenario of each
-    data split, measured by ``Stages.mean_steps``); ``--plan`` only, the sweep's ETA is measured."""
+    data split, measured by ``Stages.mean_steps``); ``--plan`` only, the sweep's ETA is measured.
+    ``measured``: ``costs`` were timed on this machine with the run's own path (``--plan --measure``), so
+    the share_prefix factors are in them already."""
     top = train_value(cfg, "lora.top_layers") is not None
     if cfg.data.distribution == "textworld":  # longer prompts; games take seconds to make unless cached
         tw = COSTS.textworld
@@ -288,7 +290,7 @@ def a_priori_seconds(subrun: SubRun, cfg: ExperimentConfig, costs: dict[str, flo
             s = subrun.spec
             cached = cached_games(s["split"], s["n"], s["seed"], s["families"])
             return cached * tw["cached_game"] + (s["n"] - cached) * tw["game"]
-    if cfg.share_prefix:  # fewer tokens run: the measured factors, not the token counts
+    if cfg.share_prefix and not measured:  # fewer tokens run: the measured factors, not the token counts
         costs = {**costs, **{unit: costs[unit] * f for unit, f in COSTS.share_prefix.items()}}
     prompt = costs["prompt_top" if top else "prompt"]
     if subrun.kind == "data":
@@ -323,10 +325,11 @@ def a_priori_row(cfg: ExperimentConfig) -> str:
     return "cpu-fp32" if cpu_has_avx512() else "cpu-fp32-avx2"
 
 
-def _estimate(subruns: list[SubRun], cfg: ExperimentConfig, stages: Stages, out: Path,
-              row: str) -> tuple[list[tuple[SubRun, float | None]], float, int]:
-    """Each sub-run with its a-priori seconds from cost row ``row`` (None where ``out`` holds its done-marker),
-    the minutes left for ``runtime.parallel`` (rounded up) and how many sub-runs are done."""
+def _estimate(subruns: list[SubRun], cfg: ExperimentConfig, stages: Stages, out: Path, row: str,
+              measured: dict[str, float] | None = None) -> tuple[list[tuple[SubRun, float | None]], float, int]:
+    """Each sub-run with its a-priori seconds from cost row ``row``, or the ``measured`` costs (None where
+    ``out`` holds its done-marker), the minutes left for ``runtime.parallel`` (rounded up) and how many
+    sub-runs are done."""
     steps = {sub.name: stages.mean_steps(sub) for sub in subruns if sub.kind == "data" and "distribution" in sub.spec}
     done = {sub.key for sub in subruns if out.is_dir() and read_marker(out, sub) is not None}
     each: list[tuple[SubRun, float | None]] = []
@@ -334,20 +337,22 @@ def _estimate(subruns: list[SubRun], cfg: ExperimentConfig, stages: Stages, out:
         if subrun.key in done:
             each.append((subrun, None))
             continue
-        each.append((subrun, a_priori_seconds(subrun, cfg, A_PRIORI_COSTS[row], steps,
-                                              lambda spec: stages.train_examples(spec, out, steps["train"]))))
+        each.append((subrun, a_priori_seconds(subrun, cfg, measured or A_PRIORI_COSTS[row], steps,
+                                              lambda spec: stages.train_examples(spec, out, steps["train"]),
+                                              measured=measured is not None)))
     total = sum(s for _, s in each if s is not None)
     return each, math.ceil(total / cfg.runtime.parallel / 60), len(done)
 
 
 def plan_lines(subruns: list[SubRun], cfg: ExperimentConfig, stages: Stages, out: Path,
-               nodes: list | None = None) -> list[str]:
+               nodes: list | None = None, measured: tuple[dict[str, float], str] | None = None) -> list[str]:
     """``--plan``: every sub-run with its a-priori minutes (or ``done, reused`` where ``out`` holds its
     done-marker) and a rough total of what is left for ``runtime.parallel``; the prompts per scenario come
     from the first scenarios of each split (``Stages.mean_steps``). With ``runtime.backend: ray``,
-    ``nodes`` (``executors.NodeInfo`` of the cluster) give :func:`cluster_lines` instead of that total."""
+    ``nodes`` (``executors.NodeInfo`` of the cluster) give :func:`cluster_lines` instead of that total.
+    ``measured``: (costs, what was measured) of ``--plan --measure``, used instead of the a-priori row."""
     row = a_priori_row(cfg)
-    each, minutes, n_done = _estimate(subruns, cfg, stages, out, row)
+    each, minutes, n_done = _estimate(subruns, cfg, stages, out, row, measured[0] if measured else None)
     lines = [f"{i:>3}. {subrun.key:<28}  done, reused" if s is None else f"{i:>3}. {subrun.key:<28} ~{s / 60:6.1f} min"
              for i, (subrun, s) in enumerate(each, 1)]
     reused = f" ({n_done} of {len(subruns)} sub-runs done in {out}, reused)" if n_done else ""
@@ -355,6 +360,9 @@ def plan_lines(subruns: list[SubRun], cfg: ExperimentConfig, stages: Stages, out
         return lines + cluster_lines(subruns, cfg, stages, out, nodes, reused)
     p = cfg.runtime.parallel
     at_once = f", {p} sub-runs at a time" if p > 1 else ""
+    if measured is not None:
+        lines.append(f"total ~{minutes} min{reused} ({measured[1]}{at_once}; the sweep's own ETA is measured)")
+        return lines
     if cfg.share_prefix:
         at_once += ", prompts scaled by costs.yaml's share_prefix factors"
     lines.append(f"total ~{minutes} min{reused} (a-priori estimate from A_PRIORI_COSTS['{row}']"
