@@ -70,3 +70,25 @@ def test_resampling_one_source_alone_gives_a_narrower_interval_and_nothing_gives
         assert one.diff == full.diff and one.hi - one.lo <= full.hi - full.lo
     with pytest.raises(CofineError, match="resample.*seeds, cal, val"):
         paired_difference_ci(weak, strong, cal, val, 0.1, n_boot=5, resample=("scenarios",))
+
+
+def test_b_on_other_steps_of_the_same_scenarios_is_measured_on_its_own_steps(data):
+    """B scored on another plan of each scenario (other lengths and actions): its side of the difference is
+    its own calibration and metrics on its own steps, and other scenario counts are refused."""
+    cal, val, weak, _ = data
+    rng = np.random.default_rng(7)
+    cal_b = [rng.integers(0, 6, size=rng.integers(1, 7)) for _ in cal]
+    val_b = [rng.integers(0, 6, size=rng.integers(1, 7)) for _ in val]
+    other = [ModelScores(_scores(rng, cal_b, 4.0), _scores(rng, val_b, 4.0)) for _ in range(2)]
+
+    def mean(models, c, v, metric):
+        return np.mean([evaluate_sets(m.val, v, calibrate(m.cal, c, 0.1).delta)[metric] for m in models])
+
+    ci = paired_difference_ci(weak, other, cal, val, 0.1, n_boot=50, cal_actions_b=cal_b, val_actions_b=val_b)
+    for metric in ("set_size", "help_rate", "coverage"):
+        assert ci[metric].diff == pytest.approx(mean(other, cal_b, val_b, metric) - mean(weak, cal, val, metric))
+    assert ci["set_size"].excludes_zero() and ci["set_size"].diff < 0
+    same = paired_difference_ci(weak, weak, cal, val, 0.1, n_boot=20, cal_actions_b=cal, val_actions_b=val)
+    assert all(v.diff == 0 and v.lo == 0 and v.hi == 0 for v in same.values())
+    with pytest.raises(CofineError, match="same scenarios for both methods: 60 and 59 calibration"):
+        paired_difference_ci(weak, other, cal, val, 0.1, cal_actions_b=cal_b[:-1], val_actions_b=val_b)

@@ -12,7 +12,9 @@ The interval here resamples all three sources at once, paired between the method
 Re-drawing the calibration and validation scenarios in every replicate stands in for giving each seed
 its own calibration and validation sets: the interval includes the variance of those draws, not only
 that of the seeds. Both methods see the same resampled scenarios (paired), so the scenario-to-scenario
-variance they share cancels.
+variance they share cancels. Scenario i is the same scenario for both methods; its steps may differ
+(``cal_actions_b`` / ``val_actions_b``: e.g. another expert's plan of the same scenario), since every
+metric counts per scenario or per step of each method's own steps.
 """
 
 from __future__ import annotations
@@ -114,11 +116,14 @@ def paired_difference_ci(
     level: float = 0.95,
     seed: int = 0,
     resample: Sequence[str] = RESAMPLED,
+    cal_actions_b: Sequence[np.ndarray] | None = None,
+    val_actions_b: Sequence[np.ndarray] | None = None,
 ) -> dict[str, DifferenceCI]:
     """CI of mean_seeds(B) − mean_seeds(A) for each metric at 1 − α (see the module docstring).
 
     ``a`` and ``b`` hold one ModelScores per seed (seed s of A is paired with seed s of B); every model
-    is scored on the same calibration and validation scenarios with the given expert actions.
+    is scored on the same calibration and validation scenarios, A with the given expert actions and B
+    with ``cal_actions_b`` / ``val_actions_b`` where its steps are others (None: the same as A's).
     ``resample`` names the sources drawn with replacement (the others stay as drawn): one source alone
     shows how much of the interval's width it accounts for.
     """
@@ -129,8 +134,14 @@ def paired_difference_ci(
     unknown = [m for m in metrics if m not in DIFF_METRICS]
     if unknown:
         raise CofineError(f"unknown metrics {unknown}; choose from {', '.join(DIFF_METRICS)}")
-    conf = {(k, s): true_action_scores(m.cal, cal_actions) for k, ms in (("a", a), ("b", b)) for s, m in enumerate(ms)}
-    val = {(k, s): _Steps.of(m.val, val_actions) for k, ms in (("a", a), ("b", b)) for s, m in enumerate(ms)}
+    cal_b = cal_actions if cal_actions_b is None else cal_actions_b
+    val_b = val_actions if val_actions_b is None else val_actions_b
+    if len(cal_b) != len(cal_actions) or len(val_b) != len(val_actions):
+        raise CofineError(f"paired bootstrap needs the same scenarios for both methods: {len(cal_actions)} and "
+                          f"{len(cal_b)} calibration, {len(val_actions)} and {len(val_b)} validation scenarios")
+    acts = {"a": (cal_actions, val_actions), "b": (cal_b, val_b)}
+    conf = {(k, s): true_action_scores(m.cal, acts[k][0]) for k, ms in (("a", a), ("b", b)) for s, m in enumerate(ms)}
+    val = {(k, s): _Steps.of(m.val, acts[k][1]) for k, ms in (("a", a), ("b", b)) for s, m in enumerate(ms)}
     n_seed, n_cal, n_val = len(a), len(cal_actions), len(val_actions)
 
     def diff(seed_counts: np.ndarray, cal_counts: np.ndarray, val_w: np.ndarray) -> dict[str, float]:

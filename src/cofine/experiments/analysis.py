@@ -258,7 +258,9 @@ def paired_differences(
     resample: Sequence[str] = RESAMPLED,
 ) -> dict[str, dict]:
     """B − A of Table 1's metrics at 1−α = ``coverage`` with a paired 95 % bootstrap interval over seeds,
-    calibration and validation scenarios (``cofine.conformal.bootstrap``); seed s of A pairs with seed s of B."""
+    calibration and validation scenarios (``cofine.conformal.bootstrap``); seed s of A pairs with seed s of B.
+    Each side is evaluated against the expert actions its own scores files hold, so B may be scored on
+    another expert's steps of the same scenarios (``data.expert``)."""
     def load(d: Path) -> tuple[ModelScores, list[np.ndarray], list[np.ndarray]]:
         _, cal_p, cal_a, _ = _arrays(d / "cal.jsonl")
         _, val_p, val_a, _ = _arrays(d / "val.jsonl")
@@ -266,10 +268,9 @@ def paired_differences(
 
     a = [load(d) for d in score_dirs_a]
     b = [load(d) for d in score_dirs_b]
-    cal_a, val_a = a[0][1], a[0][2]
     ci = paired_difference_ci(
-        [m for m, _, _ in a], [m for m, _, _ in b], cal_a, val_a, round(1.0 - coverage, 10), n_boot=n_boot, seed=seed,
-        resample=resample,
+        [m for m, _, _ in a], [m for m, _, _ in b], a[0][1], a[0][2], round(1.0 - coverage, 10), n_boot=n_boot,
+        seed=seed, resample=resample, cal_actions_b=b[0][1], val_actions_b=b[0][2],
     )
     return {k: v.to_dict() for k, v in ci.items()}
 
