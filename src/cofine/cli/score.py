@@ -107,18 +107,16 @@ def _score(args: argparse.Namespace, out: Path, resume_dir: Path, episodes: bool
     from cofine.episodes import iter_episodes
     from cofine.scores_file import write_scores
     from cofine.scoring import Scorer, Shard, load_model, scores_header
+    from cofine.scoring.prefix import adapter_split
     from cofine.scoring.results import episode_row, score_row
     from cofine.scoring.shard import barrier, device_for
 
     shard = Shard.from_env()
     loaded = load_model(args.model, args.adapter, args.device or device_for(shard), args.dtype)
-    split = 0
-    if args.prefix_cache:
-        layers = loaded.meta.get("adapted_layers") if loaded.adapter_identity is not None else None
-        if not layers:
-            raise CofineError("--prefix-cache needs an --adapter trained on the top layers only (lora.top_layers); "
-                              "drop --prefix-cache to score every layer")
-        split = min(layers)
+    split = adapter_split(loaded) if args.prefix_cache else 0
+    if args.prefix_cache and not split:
+        raise CofineError("--prefix-cache needs an --adapter trained on the top layers only (lora.top_layers); "
+                          "drop --prefix-cache to score every layer")
     scorer = Scorer(
         loaded,
         batch_size=args.batch_size,

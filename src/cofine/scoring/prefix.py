@@ -69,6 +69,13 @@ def prefix_option_logits(
     return answer_logits(model, top_hidden(model, hidden, attention_mask, split), attention_mask, option_ids)
 
 
+def adapter_split(loaded) -> int:
+    """N a ``LoadedModel``'s adapter can reuse cached prefixes at: the lowest layer it changes; 0 (no cache)
+    for the base model or an adapter of every layer."""
+    layers = loaded.meta.get("adapted_layers") if loaded.adapter_identity is not None else None
+    return min(layers) if layers else 0
+
+
 def check_adapter_split(adapter_layers: Sequence[int] | None, split: int, adapter: str) -> None:
     """An adapter may reuse prefixes at N = ``split`` only if every layer it changes is ≥ N."""
     if split and (adapter_layers is None or min(adapter_layers) < split):
