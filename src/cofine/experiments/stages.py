@@ -64,6 +64,17 @@ def split_episodes(path: Path, style: str, digest: Any = None) -> list:
     return episodes_from_records(read_jsonl(path, digest=digest), style)
 
 
+def _first_records(spec: dict, n: int) -> list[dict]:
+    """The first ``n`` scenario records of a BabyAI data sub-run's spec, as the sweep will generate them
+    (generation is deterministic): what ``--plan`` counts and times."""
+    from cofine.envs import generate_dataset
+
+    records, _ = generate_dataset(spec["distribution"], spec["split"], min(spec["n"], n), seed=spec["seed"],
+                                  families=spec["families"], workers=1, horizon_cap=spec["horizon_cap"],
+                                  progress=False, expert=spec.get("expert", DEFAULT_EXPERT))
+    return records
+
+
 def train_overrides(spec: dict, data_dir: Path, runtime: dict) -> list[str]:
     """Dotted overrides of ``TrainConfig`` for one training sub-run (experiment's ``train`` + its own keys)."""
     user = {**flatten_dict(spec["train"]), **flatten_dict(spec.get("train_extra") or {})}
@@ -134,8 +145,6 @@ class RealStages:
     def mean_steps(self, subrun: SubRun) -> float:
         """Mean expert steps per scenario of a data sub-run, over its first :data:`PLAN_SAMPLE` scenarios
         (generation is deterministic, so they are the ones the sweep will generate; about a second)."""
-        from cofine.envs import generate_dataset
-
         s = subrun.spec
         if s["distribution"] == "textworld":
             from cofine.textworld import generate_textworld
@@ -144,9 +153,7 @@ class RealStages:
                                           challenges=s["families"], workers=self.runtime["workers"],
                                           horizon_cap=s["horizon_cap"], progress=False)
             return sum(len(line["steps"]) for line in lines) / len(lines)
-        records, _ = generate_dataset(s["distribution"], s["split"], min(s["n"], PLAN_SAMPLE), seed=s["seed"],
-                                      families=s["families"], workers=1, horizon_cap=s["horizon_cap"], progress=False,
-                                      expert=s.get("expert", DEFAULT_EXPERT))
+        records = _first_records(s, PLAN_SAMPLE)
         return sum(len(r["actions"]) for r in records) / len(records)
 
     def measure_costs(self, subruns: list[SubRun], costs: dict[str, float]) -> tuple[dict[str, float], str]:
@@ -158,7 +165,6 @@ class RealStages:
         import tempfile
         import time
 
-        from cofine.envs import generate_dataset
         from cofine.prompts import episodes_from_records
         from cofine.scoring import Scorer, load_model
         from cofine.scoring.layers import split_of
@@ -169,10 +175,7 @@ class RealStages:
             raise CofineError("--measure times BabyAI prompts; a TextWorld plan uses the a-priori row "
                               "(drop --measure)")
         model = next(x.spec for x in subruns if "model" in x.spec)
-        records, _ = generate_dataset(s["distribution"], s["split"], min(s["n"], PLAN_MEASURE), seed=s["seed"],
-                                      families=s["families"], workers=1, horizon_cap=s["horizon_cap"], progress=False,
-                                      expert=s.get("expert", DEFAULT_EXPERT))
-        episodes = episodes_from_records(records, self.cfg.style)
+        episodes = episodes_from_records(_first_records(s, PLAN_MEASURE), self.cfg.style)
         n = sum(len(e.steps) for e in episodes)
         loaded = load_model(model["model"], device=self.runtime["device"], dtype=model["dtype"])
         share = self.cfg.share_prefix
@@ -334,9 +337,9 @@ class RealStages:
         """N of the shared prefix cache: the lowest layer a fine-tuned adapter changes; for the pre-trained
         model the N the experiment's training uses (so every model reuses its cal/val/ood activations)."""
         from cofine.scoring.layers import split_of
+        from cofine.scoring.prefix import adapter_split
 
         if loaded.adapter_identity is not None:
-            layers = loaded.meta.get("adapted_layers")
-            return min(layers) if layers else 0
+            return adapter_split(loaded)
         return split_of(loaded.model, train_value(self.cfg, "lora.top_layers"))
 
