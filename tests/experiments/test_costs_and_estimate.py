@@ -11,6 +11,7 @@ from cofine.experiments import load_experiment_config, plan_subruns
 from cofine.experiments.sweep import (
     A_PRIORI_COSTS,
     A_PRIORI_PROVENANCE,
+    _estimate,
     load_costs,
     opening_lines,
     plan_lines,
@@ -157,13 +158,15 @@ def test_measure_times_this_machine_and_scales_the_example_costs_by_the_same_rat
     lines = plan_lines(subs, cfg, CountingStages(), tmp_path / "run", measured=(costs, what))
     assert lines[-1].startswith("total ~") and what in lines[-1] and "A_PRIORI_COSTS" not in lines[-1]
     doubled = {**costs, "prompt": 2 * costs["prompt"], "prompt_top": 2 * costs["prompt_top"]}
-    slower = plan_lines(subs, cfg, CountingStages(), tmp_path / "run", measured=(doubled, what))
-    pretrained = next(i for i, s in enumerate(subs) if s.key == "score/pretrained")
 
-    def minutes(line: str) -> float:
-        return float(line.split("~")[1].split(" min")[0])
+    def seconds(c: dict) -> dict[str, float]:  # the estimate's own figures (the printed minutes round to 0.0)
+        each, _, _ = _estimate(subs, cfg, CountingStages(), tmp_path / "run", "tiny", c)
+        return {s.key: v for s, v in each}
 
-    assert minutes(slower[pretrained]) == pytest.approx(2 * minutes(lines[pretrained]), abs=0.11)
+    base, slower = seconds(costs), seconds(doubled)
+    assert base["score/pretrained"] > 0
+    assert slower["score/pretrained"] == pytest.approx(2 * base["score/pretrained"])  # prompts only
+    assert slower["data/prefix-train"] == pytest.approx(2 * base["data/prefix-train"])
 
 
 @pytest.mark.parametrize(
