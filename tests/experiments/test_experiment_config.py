@@ -37,7 +37,8 @@ def test_presets_keep_the_papers_protocol():
     assert "lora" not in paper.train and paper.train["optim"]["lr"] == 5e-5
     for name in ("quick", "cpu"):  # the issue-10 CPU recipe
         cfg = load_experiment_config(name)
-        assert cfg.style == "focus" and cfg.train["lora"]["top_layers"] == 4
+        assert cfg.style == "focus" and cfg.train["lora"]["top_layers"] == 4 and cfg.share_prefix
+    assert not paper.share_prefix and not load_experiment_config("smoke").share_prefix
     assert load_experiment_config("cpu").warm_start.enabled
     assert load_experiment_config("smoke").model == "tiny"
 

@@ -319,10 +319,28 @@ def test_a_folder_saved_before_the_newer_keys_resumes_with_their_defaults(tmp_pa
     fake = FakeStages()
     run_experiment(_cfg(), out, stages=fake)
     assert fake.calls == []
-    with pytest.raises(CofineError, match=r"different config \(share_prefix: false -> true\)"):
+    with pytest.raises(CofineError, match=r"different config \(share_prefix: false -> true\).*add `share_prefix=false`"):
         run_experiment(_cfg(["share_prefix=true"]), out, stages=FakeStages())
-    with pytest.raises(CofineError, match=r'different config \(data.expert: "bot" -> "optimal"\)'):
+    with pytest.raises(CofineError, match=r'different config \(data.expert: "bot" -> "optimal"\).*add `data.expert=bot`'):
         run_experiment(_cfg(["data.expert=optimal"]), out, stages=FakeStages())
+
+
+def test_the_refusal_names_the_overrides_that_resume_the_saved_run(tmp_path):
+    """A preset whose default changed since the folder was made: the error gives back the saved values as
+    overrides, and adding them resumes without re-running anything."""
+    out = tmp_path / "exp"
+    run_experiment(_cfg(["data.n_val=41", "share_prefix=true"]), out, stages=FakeStages())
+    with pytest.raises(CofineError) as err:
+        run_experiment(_cfg(), out, stages=FakeStages())
+    hint = str(err.value).split("add `")[1].split("`")[0]
+    assert hint == "data.n_val=41 share_prefix=true"
+    fake = FakeStages()
+    run_experiment(_cfg(hint.split()), out, stages=fake)
+    assert fake.calls == []
+    # a key the saved run did not set has no value to give back: the generic advice
+    with pytest.raises(CofineError, match=r"different config \(train.optim.warmup_steps: .*run the same config again"):
+        run_experiment(_cfg(["data.n_val=41", "share_prefix=true", "train.optim.warmup_steps=3"]), out,
+                       stages=FakeStages())
 
 
 def test_more_seeds_or_lambdas_extend_a_run_in_its_own_folder(tmp_path, backend):

@@ -75,7 +75,7 @@ def test_the_estimate_scales_the_prompt_costs_by_the_measured_factors_only():
     costs = A_PRIORI_COSTS["cpu-fp32-avx2"]
     steps = {"train": 8.0, "cal": 8.0, "val": 8.0, "ood": 8.0}
     over = ["train.lora.top_layers=4"]
-    plain_cfg = load_experiment_config("quick", over)
+    plain_cfg = load_experiment_config("quick", [*over, "share_prefix=false"])
     shared_cfg = load_experiment_config("quick", [*over, "share_prefix=true"])
     plain = {s.key: s for s in plan_subruns(plain_cfg, "embedded")}
     shared = {s.key: s for s in plan_subruns(shared_cfg, "embedded")}

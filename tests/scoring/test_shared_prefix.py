@@ -70,6 +70,20 @@ def test_shared_prefix_scores_equal_the_plain_scores_fp32(tiny, scenario_prompts
     np.testing.assert_allclose(got.sum(axis=1), 1.0, atol=1e-5)
 
 
+def test_shared_prefix_in_bf16_stays_within_bf16_rounding_of_the_plain_scores(scenario_prompts, monkeypatch):
+    """The CPU recipe turns shared prefixes on, and on a CPU with native bf16 the model runs in bf16."""
+    from cofine.scoring import load_model
+
+    bf16 = load_model("tiny:0", device="cpu", dtype="bf16")
+    prompts = scenario_prompts["focus"][:12]
+    plain = Scorer(bf16, progress=False).score_prompts(prompts)
+    seen = _count_shared(monkeypatch)
+    got = Scorer(bf16, progress=False, share_prefix=True).score_prompts(prompts)
+    assert seen and got.dtype == plain.dtype and np.isfinite(got).all()
+    np.testing.assert_allclose(got, plain, atol=2e-2)  # bf16 keeps 8 bits of mantissa
+    np.testing.assert_allclose(got.sum(axis=1), 1.0, atol=1e-3)
+
+
 def test_rows_of_different_option_counts_share_a_prefix_too(tiny, scenario_prompts, monkeypatch):
     prompts = scenario_prompts["focus"][:12]
     ks = [3 + i % 4 for i in range(len(prompts))]

@@ -8,9 +8,13 @@
 #   - batch 8, lr 3e-4 with a 20-step warm-up and cosine decay, 50 steps per epoch, all families mixed from
 #     the start (curriculum off);
 #   - δ inside fine-tuning on the first 30 M_cal scenarios;
+#   - shared prefixes: every forward runs a batch's shared first tokens (a scenario's header, mission and
+#     start of the observation) once; equal to the plain path up to fp32 rounding, and `quick`'s Table 1
+#     did not move (docs/results/share-prefix-quick.md);
 #   - two sub-runs at a time with one torch thread each, which keeps two cores busy.
 model: embedded
 style: focus
+share_prefix: true
 data:
   n_cal_train: 30
 train:

@@ -52,6 +52,17 @@ def _short(v: Any) -> str:
     return s if len(s) <= 40 else s[:37] + "..."
 
 
+def _resume_hint(old: dict, diff: list[str]) -> str:
+    """How to resume the saved run: the overrides that give back its values where all of them are plain
+    scalars (a preset's default may have changed since the run was made), else the generic advice."""
+    values = [get_dotted(old, k, UNSET) for k in diff]
+    if any(v is UNSET or isinstance(v, (dict, list)) for v in values):
+        return "run the same config again to resume that run"
+    sets = " ".join(f"{k}={v if isinstance(v, str) and v.strip() and ' ' not in v else json.dumps(v)}"
+                    for k, v in zip(diff, values, strict=True))
+    return f"add `{sets}` to resume that run"
+
+
 def check_out(cfg: ExperimentConfig, out: Path, model: str | None) -> None:
     """The run folder is new, empty, or holds a run of this config with this model (else an error naming
     the difference and the fix); reads only, so ``--plan`` says it too."""
@@ -71,8 +82,7 @@ def check_out(cfg: ExperimentConfig, out: Path, model: str | None) -> None:
                              for k in diff[:6])
             raise CofineError(
                 f"output folder {out} holds a run of a different config ({what}); pass a new --out for this "
-                f"config (or delete {out} if its sub-runs are not needed), or run the same config again to "
-                "resume that run"
+                f"config (or delete {out} if its sub-runs are not needed), or {_resume_hint(old, diff)}"
             )
         if saved.get("resolved_model") != model:
             raise CofineError(
