@@ -16,3 +16,8 @@ OPTION_TEXTS: tuple[str, ...] = tuple(str(i) for i in range(NUM_ACTIONS))  # "0"
 # config and sweep) can name them without importing the environments
 EXPERTS: tuple[str, ...] = ("bot", "optimal")
 DEFAULT_EXPERT = EXPERTS[0]
+
+# what a training step's truth is (TrainConfig.labels, methods.labels): the dataset's action at every step
+# (the paper's, the default) or the optimal set O(t) of a dataset that carries it
+LABEL_KINDS: tuple[str, ...] = ("expert", "optimal_set")
+PAPER_LABELS = LABEL_KINDS[0]

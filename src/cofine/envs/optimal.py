@@ -437,11 +437,11 @@ def _putnext_bound(b: _Bound, put: PutNextInstr) -> int:
 
 
 # -- the search -------------------------------------------------------------------------------------------
-class _NoObs:
-    """Within the block, ``u.gen_obs`` returns None (an instance attribute shadows the method): the
-    observation is the agent's view, a pure function of the state that no transition reads. And a drop's
-    ``u.update_objs_poss`` reads the tracked objects' cells from ``codec`` instead of scanning the grid
-    (:func:`tracked_positions`, the same lists as minigrid's)."""
+class _LeanSteps:
+    """Within the block, ``env.step`` skips work that no transition reads. ``u.gen_obs`` returns None (an
+    instance attribute shadows the method): the observation is the agent's view, a pure function of the
+    state. And, given ``codec``, a drop's ``u.update_objs_poss`` reads the tracked objects' cells from
+    ``codec`` instead of scanning the grid (:func:`tracked_positions`, the same lists as minigrid's)."""
 
     def __init__(self, u: Any, codec: StateCodec | None = None):
         self.u, self.codec = u, codec
@@ -507,7 +507,7 @@ class OptimalExpert:
         step_count = u.step_count
         before = self.expanded
         try:
-            with _NoObs(u, codec):
+            with _LeanSteps(u, codec):
                 bound = max(lower, self._h(root)) if self.prune else upper
                 while bound <= upper:
                     skip = self._search(root, bound)
@@ -635,7 +635,7 @@ def optimal_plan(env: Any, upper: int = 64) -> tuple[list[int], list[OptimalSet]
         a = first_choice(o.actions)
         sets.append(o)
         actions.append(a)
-        with _NoObs(u):  # the plan's own steps need no observation either
+        with _LeanSteps(u):  # the plan's own steps need no observation either
             _, reward, terminated, _, _ = u.step(a)
         if terminated:
             if reward > 0 and o.length == 1:
@@ -657,6 +657,6 @@ def label_plan(env: Any, actions: list[int]) -> list[OptimalSet]:
         out.append(o)
         # d(s') = d(s) − 1 after an optimal action; after any other, 1 + d(s') > d(s), so d(s') ≥ d(s)
         low = max(1, o.length - 1) if a in o.actions else o.length
-        with _NoObs(u):  # the plan's own steps need no observation either
+        with _LeanSteps(u):  # the plan's own steps need no observation either
             u.step(a)
     return out

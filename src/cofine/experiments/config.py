@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from cofine.actions import DEFAULT_EXPERT
+from cofine.actions import DEFAULT_EXPERT, LABEL_KINDS, PAPER_LABELS
 from cofine.config import get_dotted, load_config, merge_dicts, to_dict
 from cofine.errors import CofineError
 
@@ -57,7 +57,7 @@ class MethodsSection:
     ablation_seeds: list[int] | None = None  # seeds for the Table 3 λ other than main_lambda; null = seeds
     # the truth each model is trained on (TrainConfig.labels): "expert" (the paper) and/or "optimal_set"
     # (O(t), babyai); a kind besides "expert" trains UA and CoFine at main_lambda again, for every seed
-    labels: list[str] = field(default_factory=lambda: ["expert"])
+    labels: list[str] = field(default_factory=lambda: [PAPER_LABELS])
 
 
 @dataclass
@@ -178,11 +178,10 @@ def _validate(cfg: ExperimentConfig) -> ExperimentConfig:
     if not m.ua:
         raise CofineError("methods.ua must be true: every table reports relative change against UA")
     from cofine.training.config import TRAIN_DTYPES
-    from cofine.training.losses import LABELS
 
-    if "expert" not in m.labels or len(set(m.labels)) != len(m.labels) or not set(m.labels) <= set(LABELS):
-        raise CofineError(f"methods.labels must list distinct kinds of {', '.join(LABELS)} including expert (the "
-                          f"paper's, which every table compares with), got {m.labels}")
+    if PAPER_LABELS not in m.labels or len(set(m.labels)) != len(m.labels) or not set(m.labels) <= set(LABEL_KINDS):
+        raise CofineError(f"methods.labels must list distinct kinds of {', '.join(LABEL_KINDS)} including "
+                          f"{PAPER_LABELS} (the paper's, which every table compares with), got {m.labels}")
     if "optimal_set" in m.labels and d.distribution != "babyai":
         raise CofineError("methods.labels optimal_set needs babyai data (O(t) comes from the optimal expert); "
                           "remove it or set data.distribution: babyai")

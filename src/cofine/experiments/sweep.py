@@ -26,7 +26,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
-from cofine.actions import DEFAULT_EXPERT
+from cofine.actions import DEFAULT_EXPERT, PAPER_LABELS
 from cofine.errors import CofineError
 from cofine.experiments.config import ExperimentConfig, RuntimeSection, train_value
 from cofine.io import atomic_write_json, disk_full_means, read_json_object
@@ -35,7 +35,7 @@ DATA_SPLITS = ("train", "cal", "val", "ood")
 SCORED_SPLITS = ("cal", "val", "ood")
 
 
-EXPERT = "expert"  # the paper's truth: the dataset's action at every step (TrainConfig.labels)
+EXPERT = PAPER_LABELS  # the paper's truth: the dataset's action at every step (TrainConfig.labels)
 # methods.labels kinds other than the paper's: the tag they add to a model's name and a group's key, and
 # the words they add to its label
 LABEL_TAGS = {"optimal_set": "oset"}

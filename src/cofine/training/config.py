@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from cofine.actions import PAPER_LABELS
 from cofine.config import check_seed, load_config
 from cofine.envs import FAMILIES
 from cofine.errors import CofineError
@@ -102,7 +103,7 @@ class TrainConfig:
     init_adapter: str | None = None
     # what a step's truth is: "expert" (the dataset's action, the paper) or "optimal_set" (every action on a
     # shortest plan, O(t); needs datasets that carry it): −log Σ_{a∈O} p_a, CoFine's p_y = max_{a∈O} p_a
-    labels: str = "expert"
+    labels: str = PAPER_LABELS
 
 
 # keys that may differ between a run and its --resume: display, CPU threads, the device, and the dataset

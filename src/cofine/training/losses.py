@@ -25,10 +25,11 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from cofine.actions import LABEL_KINDS
 from cofine.errors import CofineError
 
 METHODS = ("ua", "cofine", "ui")
-LABELS = ("expert", "optimal_set")  # one right option per step, or the optimal set O(t)
+LABELS = LABEL_KINDS  # one right option per step, or the optimal set O(t)
 PSI_KINDS = ("hard", "sigmoid")
 
 
