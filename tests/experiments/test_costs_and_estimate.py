@@ -169,6 +169,18 @@ def test_measure_times_this_machine_and_scales_the_example_costs_by_the_same_rat
     assert slower["data/prefix-train"] == pytest.approx(2 * base["data/prefix-train"])
 
 
+def test_measure_times_as_many_processes_at_once_as_the_sweep_runs_sub_runs(tmp_path):
+    from cofine.experiments.stages import RealStages
+
+    cfg = load_experiment_config("smoke", ["runtime.parallel=2"])
+    costs, what = RealStages(cfg).measure_costs(plan_subruns(cfg, "tiny"), A_PRIORI_COSTS["tiny"])
+    assert costs["prompt"] > 0 and "2 process(es) at once" in what and "1 thread(s) each" in what
+    # a process that cannot load the model fails the measurement at once, with its own error
+    missing = plan_subruns(cfg, str(tmp_path / "no-such-model"))
+    with pytest.raises(CofineError, match="no-such-model"):
+        RealStages(cfg).measure_costs(missing, A_PRIORI_COSTS["tiny"])
+
+
 @pytest.mark.parametrize(
     ("argv", "message"),
     [

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -50,6 +51,7 @@ PLAN_SAMPLE = 32  # scenarios per split whose steps --plan counts (the same firs
 PLAN_SAMPLE_TEXTWORLD = 6  # TextWorld games are seconds each to make (then cached): fewer for --plan
 PLAN_MEASURE = 3  # cal scenarios whose prompts --plan --measure times (about 25 prompts)
 PREFIX_DIR = "prefix-cache"  # frozen-prefix activations shared by every sub-run (lora.top_layers)
+BARRIER_TIMEOUT_S = 900  # --measure: how long a process waits for the others (loading the model)
 
 
 def split_episodes(path: Path, style: str, digest: Any = None) -> list:
@@ -108,6 +110,57 @@ def train_overrides(spec: dict, data_dir: Path, runtime: dict) -> list[str]:
     return as_overrides({**user, **own})
 
 
+@dataclass(frozen=True)
+class MeasureTask:
+    """What one ``--plan --measure`` process times: the model as the run loads it, the sample scenarios'
+    records, and the scoring settings of the run."""
+
+    model: Any
+    device: str | None
+    dtype: str | None
+    records: list[dict]
+    style: str
+    batch_size: int
+    share_prefix: bool
+    top_layers: int | None
+
+
+def time_prompts(task: MeasureTask, barrier: Any = None) -> dict[str, float]:
+    """Seconds per prompt of ``task``'s prompts through the whole model (``prompt``) and, with
+    ``top_layers``, through those layers on cached h_N (``prompt_top``), after a warm-up; ``prompts`` is
+    their number. With a ``barrier`` (processes timing at once) every timed pass starts when all are
+    ready, so they overlap as concurrent sub-runs do."""
+    import tempfile
+    import time
+
+    from cofine.prompts import episodes_from_records
+    from cofine.scoring import Scorer, load_model
+    from cofine.scoring.layers import split_of
+
+    episodes = episodes_from_records(task.records, task.style)
+    n = sum(len(e.steps) for e in episodes)
+    loaded = load_model(task.model, device=task.device, dtype=task.dtype)
+
+    def seconds_per_prompt(scorer: Scorer) -> float:
+        if barrier is not None:
+            barrier.wait(timeout=BARRIER_TIMEOUT_S)
+        t0 = time.perf_counter()
+        scorer.score_episodes(episodes)
+        return (time.perf_counter() - t0) / n
+
+    whole = Scorer(loaded, batch_size=task.batch_size, progress=False, share_prefix=task.share_prefix)
+    whole.score_episodes(episodes[:1])  # warm-up: first-call allocations and kernel choices
+    measured = {"prompts": float(n), "prompt": seconds_per_prompt(whole)}
+    if task.top_layers is not None:
+        with tempfile.TemporaryDirectory(prefix="cofine-measure-") as tmp:
+            cached = Scorer(loaded, batch_size=task.batch_size, progress=False,
+                            prefix_split=split_of(loaded.model, task.top_layers), prefix_dir=tmp,
+                            share_prefix=task.share_prefix)
+            cached.score_episodes(episodes)  # fills the cache: the frozen layers once
+            measured["prompt_top"] = seconds_per_prompt(cached)
+    return measured
+
+
 class RealStages:
     """Executes sub-runs with the project's layers (implements ``sweep.Stages``)."""
 
@@ -159,15 +212,17 @@ class RealStages:
     def measure_costs(self, subruns: list[SubRun], costs: dict[str, float]) -> tuple[dict[str, float], str]:
         """``--plan --measure``: the cost row ``costs`` with ``prompt`` (the whole model) and, with
         ``train.lora.top_layers``, ``prompt_top`` (the adapted layers on cached h_N) timed on this machine,
-        on the prompts of the first :data:`PLAN_MEASURE` cal scenarios, with the threads one sub-run gets,
-        after a warm-up; ``share_prefix`` as the run has it. Training is not timed: ``example`` and
-        ``example_top`` are the row's, scaled by the same ratios. Returns the costs and what was measured."""
-        import tempfile
-        import time
+        on the prompts of the first :data:`PLAN_MEASURE` cal scenarios, after a warm-up, ``share_prefix`` as
+        the run has it. As the sweep runs ``runtime.parallel`` sub-runs at a time, that many processes
+        with the threads one sub-run gets time the prompts at once (:func:`time_prompts`: they share the
+        caches and memory bandwidth as the sub-runs do) and the mean is taken. Training is not timed:
+        ``example`` and ``example_top`` are the row's, scaled by the same ratios. Returns the costs and
+        what was measured."""
+        import functools
+        import multiprocessing
+        from concurrent.futures import FIRST_EXCEPTION, wait
 
-        from cofine.prompts import episodes_from_records
-        from cofine.scoring import Scorer, load_model
-        from cofine.scoring.layers import split_of
+        from cofine.workers import worker_pool
 
         cal = next(s for s in subruns if s.kind == "data" and s.spec.get("split") == "cal")
         s = cal.spec
@@ -175,34 +230,33 @@ class RealStages:
             raise CofineError("--measure times BabyAI prompts; a TextWorld plan uses the a-priori row "
                               "(drop --measure)")
         model = next(x.spec for x in subruns if "model" in x.spec)
-        episodes = episodes_from_records(_first_records(s, PLAN_MEASURE), self.cfg.style)
-        n = sum(len(e.steps) for e in episodes)
-        loaded = load_model(model["model"], device=self.runtime["device"], dtype=model["dtype"])
-        share = self.cfg.share_prefix
-        batch = self.runtime["batch_size"]
-
-        def seconds_per_prompt(scorer: Scorer) -> float:
-            t0 = time.perf_counter()
-            scorer.score_episodes(episodes)
-            return (time.perf_counter() - t0) / n
-
-        whole = Scorer(loaded, batch_size=batch, progress=False, share_prefix=share)
-        whole.score_episodes(episodes[:1])  # warm-up: first-call allocations and kernel choices
-        measured = {"prompt": seconds_per_prompt(whole)}
-        top = train_value(self.cfg, "lora.top_layers")
-        if top is not None:
-            with tempfile.TemporaryDirectory(prefix="cofine-measure-") as tmp:
-                cached = Scorer(loaded, batch_size=batch, progress=False, prefix_split=split_of(loaded.model, top),
-                                prefix_dir=tmp, share_prefix=share)
-                cached.score_episodes(episodes)  # fills the cache: the frozen layers once
-                measured["prompt_top"] = seconds_per_prompt(cached)
+        task = MeasureTask(model=model["model"], device=self.runtime["device"], dtype=model["dtype"],
+                           records=_first_records(s, PLAN_MEASURE), style=self.cfg.style,
+                           batch_size=self.runtime["batch_size"], share_prefix=self.cfg.share_prefix,
+                           top_layers=train_value(self.cfg, "lora.top_layers"))
+        at_once = max(1, self.cfg.runtime.parallel)
+        if at_once == 1:
+            results = [time_prompts(task)]
+        else:
+            with multiprocessing.Manager() as manager, \
+                    worker_pool(at_once, functools.partial(set_threads, self.runtime["threads"])) as pool:
+                barrier = manager.Barrier(at_once)
+                futures = [pool.submit(time_prompts, task, barrier) for _ in range(at_once)]
+                done, _ = wait(futures, return_when=FIRST_EXCEPTION)
+                for f in done:  # a failed process: its error, and the others (at the barrier) are stopped
+                    if f.exception() is not None:
+                        raise f.exception()
+                results = [f.result() for f in futures]
+        n = results[0]["prompts"]
+        measured = {k: sum(r[k] for r in results) / len(results) for k in results[0] if k != "prompts"}
         ratio = measured["prompt"] / costs["prompt"]
         ratio_top = measured["prompt_top"] / costs["prompt_top"] if "prompt_top" in measured else ratio
         out = {**costs, **measured, "example": costs["example"] * ratio, "example_top": costs["example_top"] * ratio_top}
         what = ", ".join(f"{k} {v:.3f} s" for k, v in measured.items())
         threads = self.runtime["threads"] or "torch's default"
-        return out, (f"measured here on {n} prompts of {len(episodes)} cal scenarios, {threads} thread(s) per "
-                     f"sub-run: {what}; training examples scaled from the row by the same ratio ({ratio:.2f}x)")
+        return out, (f"measured here on {n} prompts of {len(task.records)} cal scenarios, {at_once} process(es) "
+                     f"at once as the sweep runs them, {threads} thread(s) each: {what}; training examples "
+                     f"scaled from the row by the same ratio ({ratio:.2f}x)")
 
     def train_examples(self, spec: dict, out: Path, steps: float) -> tuple[int, int]:
         """(training examples, δ recalibrations) of a training sub-run, from its resolved TrainConfig and the
