@@ -247,7 +247,7 @@ class RealStages:
                     if f.exception() is not None:
                         raise f.exception()
                 results = [f.result() for f in futures]
-        n = results[0]["prompts"]
+        n = int(results[0]["prompts"])
         measured = {k: sum(r[k] for r in results) / len(results) for k in results[0] if k != "prompts"}
         ratio = measured["prompt"] / costs["prompt"]
         ratio_top = measured["prompt_top"] / costs["prompt_top"] if "prompt_top" in measured else ratio
