@@ -1,9 +1,9 @@
 # cofine experiment quick
 #
 # The README's main job: the embedded Gemma 3 270M on the CPU recipe (base/cpu-recipe.yaml), one seed,
-# pre-trained vs UA vs CoFine (λ = 0.1), no UI; 300 steps x 8 = 2,400 examples per model. Prints Table 1;
-# REPORT.md has all four tables and the plots. `cofine experiment quick --plan` estimates its time on this
-# machine; measured runs: docs/results/.
+# pre-trained vs UA vs CoFine (λ = 0.1), no UI; 300 steps x 8 = 2,400 class-balanced examples per model.
+# Prints Table 1; REPORT.md has all four tables and the plots. `cofine experiment quick --plan` estimates
+# its time on this machine; measured runs: docs/results/.
 include: base/cpu-recipe.yaml
 name: quick
 data:
@@ -25,5 +25,9 @@ eval:
 train:
   optim:
     epochs: 6
+    # every expert action equally likely in each mini-batch: over three training seeds of UA, help
+    # -4.5 pts [-8.2, -0.6] and sets -1.7 actions against uniform passes, and "pick up" learned
+    # (docs/results/balanced-sampling.md); the cpu preset's warm starts keep uniform until measured
+    sampling: balanced
   conformal:
     K: 3  # δ at epochs 1 and 4, + the final δ

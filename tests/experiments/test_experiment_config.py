@@ -39,6 +39,9 @@ def test_presets_keep_the_papers_protocol():
         cfg = load_experiment_config(name)
         assert cfg.style == "focus" and cfg.train["lora"]["top_layers"] == 4 and cfg.share_prefix
     assert not paper.share_prefix and not load_experiment_config("smoke").share_prefix
+    # balanced draws measured on quick over three seeds; cpu's warm starts not yet
+    assert load_experiment_config("quick").train["optim"]["sampling"] == "balanced"
+    assert "sampling" not in load_experiment_config("cpu").train["optim"]
     assert load_experiment_config("cpu").warm_start.enabled
     assert load_experiment_config("smoke").model == "tiny"
 

@@ -337,10 +337,15 @@ def test_the_refusal_names_the_overrides_that_resume_the_saved_run(tmp_path):
     fake = FakeStages()
     run_experiment(_cfg(hint.split()), out, stages=fake)
     assert fake.calls == []
-    # a key the saved run did not set has no value to give back: the generic advice
-    with pytest.raises(CofineError, match=r"different config \(train.optim.warmup_steps: .*run the same config again"):
+    # a key the saved run did not set has no value to give back: the folder's own config resumes it
+    with pytest.raises(CofineError, match=r"different config \(train.optim.warmup_steps: .*its own config: "
+                                          r"`cofine experiment .*config.yaml --out .*exp`") as err:
         run_experiment(_cfg(["data.n_val=41", "share_prefix=true", "train.optim.warmup_steps=3"]), out,
                        stages=FakeStages())
+    own = str(err.value).split("`cofine experiment ")[1].split(" --out")[0]
+    fake = FakeStages()
+    run_experiment(load_experiment_config(own), out, stages=fake)
+    assert fake.calls == []
 
 
 def test_more_seeds_or_lambdas_extend_a_run_in_its_own_folder(tmp_path, backend):

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import datetime
 import json
+import shlex
 import sys
 import time
 from pathlib import Path
@@ -52,12 +53,14 @@ def _short(v: Any) -> str:
     return s if len(s) <= 40 else s[:37] + "..."
 
 
-def _resume_hint(old: dict, diff: list[str]) -> str:
-    """How to resume the saved run: the overrides that give back its values where all of them are plain
-    scalars (a preset's default may have changed since the run was made), else the generic advice."""
+def _resume_hint(old: dict, diff: list[str], out: Path) -> str:
+    """How to resume the saved run (a preset's default may have changed since it was made): the overrides
+    that give back its values where all of them are plain scalars the run set, else the folder's own
+    resolved config (``config.yaml``, written by :func:`prepare_out`)."""
     values = [get_dotted(old, k, UNSET) for k in diff]
     if any(v is UNSET or isinstance(v, (dict, list)) for v in values):
-        return "run the same config again to resume that run"
+        return (f"resume that run with its own config: "
+                f"`cofine experiment {shlex.quote(str(out / 'config.yaml'))} --out {shlex.quote(str(out))}`")
     sets = " ".join(f"{k}={v if isinstance(v, str) and v.strip() and ' ' not in v else json.dumps(v)}"
                     for k, v in zip(diff, values, strict=True))
     return f"add `{sets}` to resume that run"
@@ -82,7 +85,7 @@ def check_out(cfg: ExperimentConfig, out: Path, model: str | None) -> None:
                              for k in diff[:6])
             raise CofineError(
                 f"output folder {out} holds a run of a different config ({what}); pass a new --out for this "
-                f"config (or delete {out} if its sub-runs are not needed), or {_resume_hint(old, diff)}"
+                f"config (or delete {out} if its sub-runs are not needed), or {_resume_hint(old, diff, out)}"
             )
         if saved.get("resolved_model") != model:
             raise CofineError(
