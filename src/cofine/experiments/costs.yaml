@@ -55,9 +55,10 @@ rows:
         on the top 4 layers; LoRA in every layer 4.65x slower than the top 4 (bench/bench_training.py
         --style focus --threads 1 on that CPU: 0.27 against 1.26 examples/s)
       checked: >-
-        AVX2 CPUs differ 2x: quick took 1 h 51 min on a family-23 EPYC (2026-12-17,
-        docs/results/quick-fp32-avx2.md) and 56.5 min on a family-25 EPYC (2026-12-18,
-        docs/results/quick-fp32-zen3.md), where --plan said ~88 min
+        AVX2 CPUs differ 2x or more: quick took 1 h 51 min on a family-23 EPYC (2026-12-17,
+        docs/results/quick-fp32-avx2.md), where --plan said ~88 min, and 33 min with shared prefixes
+        on an idle family-25 EPYC (2026-12-18, docs/results/quick-fp32-zen3-shared.md), where --plan
+        said ~79 min and --plan --measure ~32
   cuda:
     prompt: 0.01
     prompt_top: 0.005
