@@ -25,9 +25,10 @@ eval:
 train:
   optim:
     epochs: 6
-    # every expert action equally likely in each mini-batch: over three training seeds of UA, help
-    # -4.5 pts [-8.2, -0.6] and sets -1.7 actions against uniform passes, and "pick up" learned
-    # (docs/results/balanced-sampling.md); the cpu preset's warm starts keep uniform until measured
+    # every expert action equally likely in each mini-batch: over three training seeds, help -4.5 pts
+    # [-8.2, -0.6] (UA) and -4.8 [-9.9, -0.2] (CoFine), sets 1.6-1.7 actions smaller than with uniform
+    # passes, and "pick up" learned (docs/results/balanced-sampling.md); the cpu preset's warm starts
+    # keep uniform passes until measured
     sampling: balanced
   conformal:
     K: 3  # δ at epochs 1 and 4, + the final δ
