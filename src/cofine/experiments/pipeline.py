@@ -22,7 +22,7 @@ from typing import Any
 
 import yaml
 
-from cofine.config import diff_keys, get_dotted, to_dict
+from cofine.config import as_overrides, diff_keys, get_dotted, to_dict
 from cofine.errors import CofineError
 from cofine.experiments import analysis
 from cofine.experiments.config import (
@@ -61,8 +61,7 @@ def _resume_hint(old: dict, diff: list[str], out: Path) -> str:
     if any(v is UNSET or isinstance(v, (dict, list)) for v in values):
         return (f"resume that run with its own config: "
                 f"`cofine experiment {shlex.quote(str(out / 'config.yaml'))} --out {shlex.quote(str(out))}`")
-    sets = " ".join(f"{k}={v if isinstance(v, str) and v.strip() and ' ' not in v else json.dumps(v)}"
-                    for k, v in zip(diff, values, strict=True))
+    sets = " ".join(shlex.quote(o) for o in as_overrides(dict(zip(diff, values, strict=True))))
     return f"add `{sets}` to resume that run"
 
 
